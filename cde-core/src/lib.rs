@@ -1,1 +1,42 @@
-//! cde-core
+//! The vocabulary of CDE-rs: what every other crate speaks.
+//!
+//! `cde-core` owns the [`Env`] / [`VecEnv`] traits (Gymnasium semantics: `terminated` vs
+//! `truncated`), the [`Observation`] an env returns, the u8 [`Image`] and bit-packed [`Mask`] types,
+//! the [`TaskSpec`] registry of the five CDE tasks, the [`MaskSource`] contract through which an
+//! agent is given (possibly noisy) concept masks, frame stacking, DrQ-v2 schedules, the u8 replay
+//! buffer with n-step sampling and crash-safe episode files, and the run configuration.
+//!
+//! It never links Burn, Rapier or wgpu: a researcher can plug in a new env or exploration method
+//! by depending on this crate alone.
+//!
+//! ```
+//! use cde_core::{Action, Mask, TaskSpec};
+//!
+//! let task = TaskSpec::get("microwave")?;
+//! assert_eq!(task.concepts, ["microwave door handle"]);
+//!
+//! // Actions are checked before they reach the physics.
+//! assert!(Action::new(vec![0.0, f32::NAN, 0.0, 0.0]).validate(task.action_dim).is_err());
+//!
+//! // Masks are bit-packed; the visibility gate counts their pixels.
+//! let mask = Mask::from_fn(84, 84, |x, y| x < 10 && y < 5);
+//! assert_eq!(mask.count(), 50);
+//! # Ok::<(), cde_core::Error>(())
+//! ```
+#![deny(missing_docs)]
+
+mod action;
+mod env;
+mod error;
+mod image;
+mod mask;
+mod mask_source;
+mod task;
+
+pub use action::Action;
+pub use env::{Env, Observation, Step, StepInfo, VecEnv};
+pub use error::{Error, Result};
+pub use image::Image;
+pub use mask::Mask;
+pub use mask_source::MaskSource;
+pub use task::TaskSpec;
