@@ -40,3 +40,18 @@ pub use image::Image;
 pub use mask::Mask;
 pub use mask_source::MaskSource;
 pub use task::TaskSpec;
+
+mod config;
+mod frame_stack;
+mod replay;
+mod schedule;
+
+pub use config::{
+    DeviceKind, GateSource, MaskSourceSpec, RunConfig, apply_overrides, from_toml_with_overrides,
+};
+pub use frame_stack::{DEFAULT_FRAME_STACK, FrameStack, hwc_to_chw, stack_frame_indices};
+pub use replay::{
+    Batch, EpisodeBuilder, FrameRecord, LoadReport, RANDOM_SHIFT_PAD, REPLAY_DIR_NAME, ReplayBuffer,
+    ReplayError, ReplaySpec, Shift, SkippedFile, StoredEpisode, shift_plane,
+};
+pub use schedule::{Schedule, ScheduleError};

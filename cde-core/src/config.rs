@@ -1,0 +1,623 @@
+//! The run configuration: the loop-level settings of one training run, read from TOML with
+//! `key=value` overrides from the command line.
+//!
+//! Keys keep DrQ-v2's `cfgs/config.yaml` names (`num_train_frames`, `nstep`,
+//! `replay_buffer_size`, ...) so a config diffs against the reference. Frames are agent steps
+//! times `action_repeat`, as in DrQ-v2's `train.py`; the derived step counts are methods, not
+//! settable fields. Unknown keys, wrong types and out-of-range values are [`Error::Config`]
+//! errors naming the field.
+//!
+//! ```
+//! use cde_core::RunConfig;
+//!
+//! let config = RunConfig::from_toml_str("task = 'microwave'\nseed = 3", &["nstep=5", "device=wgpu"])?;
+//! assert_eq!((config.seed, config.nstep), (3, 5));
+//! assert_eq!(config.num_train_steps(), 300_000);
+//!
+//! let err = RunConfig::from_toml_str("task = 'microwave'\ndiscount = 1.5", &[]).unwrap_err();
+//! assert!(err.to_string().contains("`discount`"));
+//! # Ok::<(), cde_core::Error>(())
+//! ```
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::replay::{RANDOM_SHIFT_PAD, ReplaySpec};
+use crate::task::TaskSpec;
+
+/// Which Burn device runs the networks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    /// Burn's `flex` CPU backend.
+    Flex,
+    /// Burn's `wgpu` GPU backend (needs cde-agents' `wgpu` feature).
+    Wgpu,
+}
+
+impl fmt::Display for DeviceKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DeviceKind::Flex => "flex",
+            DeviceKind::Wgpu => "wgpu",
+        })
+    }
+}
+
+/// Which mask of a frame the visibility gate `p = 1[#pixels >= eps]` counts during training.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GateSource {
+    /// The mask the agent is given (paper: the VLM mask).
+    Given,
+    /// The ground-truth mask, so that i.i.d. noise does not saturate the gate (spec section 5).
+    Clean,
+}
+
+/// Where the agent's concept masks come from; written `gt`, `noise:q`, `vlm` or `external:CMD`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MaskSourceSpec {
+    /// The renderer's exact masks (`gt`).
+    GroundTruth,
+    /// Ground truth with every pixel flipped independently with probability `flip_probability`
+    /// (`noise:0.25`; the paper's "accuracy" a is `1 - flip_probability`, spec section 5).
+    Noise {
+        /// Per-pixel flip probability, in `[0, 1]`.
+        flip_probability: f64,
+    },
+    /// VLM-like structured errors (`vlm`).
+    Vlm,
+    /// An external segmenter process, started as `command` (`external:python seg.py`).
+    External {
+        /// The command line.
+        command: String,
+    },
+}
+
+impl FromStr for MaskSourceSpec {
+    type Err = String;
+
+    fn from_str(input: &str) -> std::result::Result<MaskSourceSpec, String> {
+        let expected = "expected `gt`, `noise:q` (q in [0, 1]), `vlm` or `external:CMD`";
+        let (kind, argument) = match input.split_once(':') {
+            Some((kind, argument)) => (kind.trim(), Some(argument.trim())),
+            None => (input.trim(), None),
+        };
+        match (kind, argument) {
+            ("gt", None) => Ok(MaskSourceSpec::GroundTruth),
+            ("vlm", None) => Ok(MaskSourceSpec::Vlm),
+            ("noise", Some(q)) => match q.parse::<f64>() {
+                Ok(q) if (0.0..=1.0).contains(&q) => Ok(MaskSourceSpec::Noise { flip_probability: q }),
+                Ok(q) => Err(format!("`{input}`: flip probability {q} is outside [0, 1]")),
+                Err(_) => Err(format!("`{input}`: `{q}` is not a number; {expected}")),
+            },
+            ("external", Some(command)) if !command.is_empty() => {
+                Ok(MaskSourceSpec::External { command: command.to_owned() })
+            }
+            ("external", _) => Err(format!("`{input}`: the command is empty; {expected}")),
+            _ => Err(format!("`{input}` is not a mask source; {expected}")),
+        }
+    }
+}
+
+impl fmt::Display for MaskSourceSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            MaskSourceSpec::GroundTruth => f.write_str("gt"),
+            MaskSourceSpec::Noise { flip_probability } => write!(f, "noise:{flip_probability}"),
+            MaskSourceSpec::Vlm => f.write_str("vlm"),
+            MaskSourceSpec::External { command } => write!(f, "external:{command}"),
+        }
+    }
+}
+
+impl Serialize for MaskSourceSpec {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+        serializer.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for MaskSourceSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// The settings of one training run. Every field has a default except `task`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Task id from the [`TaskSpec`] registry (`microwave`, `knob`, `switch`, `cabinet`, `lift`).
+    pub task: String,
+    /// Seed of everything random in the run (default 1: DrQ-v2 `seed`).
+    #[serde(default = "defaults::seed")]
+    pub seed: u64,
+    /// Burn device, `flex` or `wgpu` (default `flex`: runs everywhere; assumption).
+    #[serde(default = "defaults::device")]
+    pub device: DeviceKind,
+    /// Env frames to train for (default 3e5: the paper's run length, taken as frames with
+    /// `action_repeat` 1, spec section 1.8).
+    #[serde(default = "defaults::num_train_frames", deserialize_with = "count")]
+    pub num_train_frames: u64,
+    /// Frames of uniform-random acting before updates start (default 2000 = DrQ-v2's 4000 frames at
+    /// its `action_repeat` 2, i.e. 2000 agent steps).
+    #[serde(default = "defaults::num_seed_frames", deserialize_with = "count")]
+    pub num_seed_frames: u64,
+    /// Agent steps whose actions are drawn uniformly from `[-1, 1]` (default 2000: DrQ-v2
+    /// `num_expl_steps`).
+    #[serde(default = "defaults::num_expl_steps", deserialize_with = "count")]
+    pub num_expl_steps: u64,
+    /// Frames between evaluations (default 10 000: DrQ-v2 `eval_every_frames`).
+    #[serde(default = "defaults::eval_every_frames", deserialize_with = "count")]
+    pub eval_every_frames: u64,
+    /// Episodes per evaluation, deterministic policy (default 10: DrQ-v2); 0 disables evaluation.
+    #[serde(default = "defaults::num_eval_episodes")]
+    pub num_eval_episodes: u32,
+    /// Frames per stacked observation (default 3: DrQ-v2 `frame_stack`).
+    #[serde(default = "defaults::frame_stack")]
+    pub frame_stack: usize,
+    /// Env steps per agent step (default 1: the CDE tasks' `TaskSpec::action_repeat`; DrQ-v2 uses
+    /// 2 on DMC).
+    #[serde(default = "defaults::action_repeat")]
+    pub action_repeat: u32,
+    /// Side of the square camera frame in pixels (default 84: DrQ-v2 and the paper).
+    #[serde(default = "defaults::image_size")]
+    pub image_size: u32,
+    /// Replay capacity in transitions; the oldest whole episodes are evicted beyond it (default
+    /// 1e6: DrQ-v2 `replay_buffer_size`; a 3e5-step run never evicts).
+    #[serde(default = "defaults::replay_buffer_size", deserialize_with = "count")]
+    pub replay_buffer_size: u64,
+    /// Steps of the n-step return (default 3: DrQ-v2 `nstep`).
+    #[serde(default = "defaults::nstep")]
+    pub nstep: usize,
+    /// Per-step discount gamma (default 0.99: DrQ-v2 `discount`).
+    #[serde(default = "defaults::discount")]
+    pub discount: f32,
+    /// Transitions per update minibatch (default 256: DrQ-v2 `batch_size`).
+    #[serde(default = "defaults::batch_size")]
+    pub batch_size: usize,
+    /// Where the agent's masks come from: `gt`, `noise:q`, `vlm` or `external:CMD` (default `gt`;
+    /// the paper's VLM is replaced by the renderer's ids, spec section 3.4).
+    #[serde(default = "defaults::mask_source")]
+    pub mask_source: MaskSourceSpec,
+    /// The visibility gate's eps: a concept counts as visible when its mask has at least this many
+    /// pixels (default 20: the paper's eps).
+    #[serde(default = "defaults::gate_threshold_px")]
+    pub gate_threshold_px: u32,
+    /// Which mask the gate counts during training, `given` or `clean` (default `given`: the
+    /// paper computes p from the VLM mask).
+    #[serde(default = "defaults::gate_source")]
+    pub gate_source: GateSource,
+    /// Write an agent snapshot at every evaluation (default false: DrQ-v2 `save_snapshot`).
+    #[serde(default = "defaults::save_snapshot")]
+    pub save_snapshot: bool,
+}
+
+/// The defaults, one function per field so serde and [`RunConfig::new`] share them.
+mod defaults {
+    use super::{DeviceKind, GateSource, MaskSourceSpec};
+
+    pub fn seed() -> u64 {
+        1
+    }
+    pub fn device() -> DeviceKind {
+        DeviceKind::Flex
+    }
+    pub fn num_train_frames() -> u64 {
+        300_000
+    }
+    pub fn num_seed_frames() -> u64 {
+        2_000
+    }
+    pub fn num_expl_steps() -> u64 {
+        2_000
+    }
+    pub fn eval_every_frames() -> u64 {
+        10_000
+    }
+    pub fn num_eval_episodes() -> u32 {
+        10
+    }
+    pub fn frame_stack() -> usize {
+        3
+    }
+    pub fn action_repeat() -> u32 {
+        1
+    }
+    pub fn image_size() -> u32 {
+        84
+    }
+    pub fn replay_buffer_size() -> u64 {
+        1_000_000
+    }
+    pub fn nstep() -> usize {
+        3
+    }
+    pub fn discount() -> f32 {
+        0.99
+    }
+    pub fn batch_size() -> usize {
+        256
+    }
+    pub fn mask_source() -> MaskSourceSpec {
+        MaskSourceSpec::GroundTruth
+    }
+    pub fn gate_threshold_px() -> u32 {
+        20
+    }
+    pub fn gate_source() -> GateSource {
+        GateSource::Given
+    }
+    pub fn save_snapshot() -> bool {
+        false
+    }
+}
+
+/// Counts may be written as integers or, as in DrQ-v2's YAML, in scientific notation (`3e5`).
+fn count<'de, D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<u64, D::Error> {
+    struct CountVisitor;
+
+    impl serde::de::Visitor<'_> for CountVisitor {
+        type Value = u64;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a non-negative whole number such as 300000 or 3e5")
+        }
+
+        fn visit_u64<E: serde::de::Error>(self, value: u64) -> std::result::Result<u64, E> {
+            Ok(value)
+        }
+
+        fn visit_i64<E: serde::de::Error>(self, value: i64) -> std::result::Result<u64, E> {
+            u64::try_from(value).map_err(|_| E::custom(format!("{value} is negative")))
+        }
+
+        fn visit_f64<E: serde::de::Error>(self, value: f64) -> std::result::Result<u64, E> {
+            // 2^53: above it not every whole number is representable as an f64.
+            const MAX_EXACT: f64 = 9_007_199_254_740_992.0;
+            if value.fract() == 0.0 && (0.0..=MAX_EXACT).contains(&value) {
+                Ok(value as u64)
+            } else {
+                Err(E::custom(format!("{value} is not a non-negative whole number")))
+            }
+        }
+    }
+
+    deserializer.deserialize_any(CountVisitor)
+}
+
+impl RunConfig {
+    /// The defaults for `task` (not validated: call [`RunConfig::validate`]).
+    pub fn new(task: impl Into<String>) -> RunConfig {
+        RunConfig {
+            task: task.into(),
+            seed: defaults::seed(),
+            device: defaults::device(),
+            num_train_frames: defaults::num_train_frames(),
+            num_seed_frames: defaults::num_seed_frames(),
+            num_expl_steps: defaults::num_expl_steps(),
+            eval_every_frames: defaults::eval_every_frames(),
+            num_eval_episodes: defaults::num_eval_episodes(),
+            frame_stack: defaults::frame_stack(),
+            action_repeat: defaults::action_repeat(),
+            image_size: defaults::image_size(),
+            replay_buffer_size: defaults::replay_buffer_size(),
+            nstep: defaults::nstep(),
+            discount: defaults::discount(),
+            batch_size: defaults::batch_size(),
+            mask_source: defaults::mask_source(),
+            gate_threshold_px: defaults::gate_threshold_px(),
+            gate_source: defaults::gate_source(),
+            save_snapshot: defaults::save_snapshot(),
+        }
+    }
+
+    /// Parses TOML text, applies `key=value` overrides on top, and validates the result.
+    pub fn from_toml_str(text: &str, overrides: &[impl AsRef<str>]) -> Result<RunConfig> {
+        let config: RunConfig = from_toml_with_overrides(text, overrides)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads a TOML file, applies `key=value` overrides on top, and validates the result.
+    pub fn load(path: impl AsRef<Path>, overrides: &[impl AsRef<str>]) -> Result<RunConfig> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        RunConfig::from_toml_str(&text, overrides)
+    }
+
+    /// The config as TOML, every field written out (the resolved config of a run directory).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("RunConfig should serialize to TOML")
+    }
+
+    /// Checks every field; the error names the first bad field and its valid range.
+    pub fn validate(&self) -> Result<()> {
+        if let Err(Error::UnknownTask { valid, .. }) = TaskSpec::get(&self.task) {
+            return Err(Error::config("task", format!("unknown task `{}`; valid tasks are: {valid}", self.task)));
+        }
+        let range = |field: &str, value: u64, low: u64, high: u64| {
+            if (low..=high).contains(&value) {
+                Ok(())
+            } else {
+                Err(Error::config(field, format!("{value} is outside {low}..={high}")))
+            }
+        };
+        const MAX_FRAMES: u64 = 1_000_000_000_000;
+        range("num_train_frames", self.num_train_frames, 1, MAX_FRAMES)?;
+        range("num_seed_frames", self.num_seed_frames, 0, self.num_train_frames)?;
+        range("num_expl_steps", self.num_expl_steps, 0, MAX_FRAMES)?;
+        range("eval_every_frames", self.eval_every_frames, 1, MAX_FRAMES)?;
+        range("frame_stack", self.frame_stack as u64, 1, 16)?;
+        range("action_repeat", self.action_repeat.into(), 1, 100)?;
+        range("image_size", self.image_size.into(), 2 * RANDOM_SHIFT_PAD as u64 + 8, 1024)?;
+        range("replay_buffer_size", self.replay_buffer_size, 1, MAX_FRAMES)?;
+        range("nstep", self.nstep as u64, 1, 100)?;
+        range("batch_size", self.batch_size as u64, 1, 1 << 16)?;
+        let pixels = u64::from(self.image_size) * u64::from(self.image_size);
+        range("gate_threshold_px", self.gate_threshold_px.into(), 0, pixels)?;
+        if !(self.discount > 0.0 && self.discount <= 1.0) {
+            return Err(Error::config("discount", format!("{} is outside (0, 1]", self.discount)));
+        }
+        Ok(())
+    }
+
+    /// The task's registry entry.
+    pub fn task_spec(&self) -> Result<&'static TaskSpec> {
+        TaskSpec::get(&self.task)
+    }
+
+    /// Agent steps of training: `num_train_frames / action_repeat`.
+    pub fn num_train_steps(&self) -> u64 {
+        self.num_train_frames / u64::from(self.action_repeat)
+    }
+
+    /// Agent steps of random acting before updates: `num_seed_frames / action_repeat`.
+    pub fn num_seed_steps(&self) -> u64 {
+        self.num_seed_frames / u64::from(self.action_repeat)
+    }
+
+    /// Agent steps between evaluations: `eval_every_frames / action_repeat` (at least 1).
+    pub fn eval_every_steps(&self) -> u64 {
+        (self.eval_every_frames / u64::from(self.action_repeat)).max(1)
+    }
+
+    /// The replay buffer's spec for this run.
+    pub fn replay_spec(&self, num_concepts: usize, action_dim: usize) -> ReplaySpec {
+        ReplaySpec {
+            height: self.image_size,
+            width: self.image_size,
+            num_concepts,
+            action_dim,
+            frame_stack: self.frame_stack,
+            nstep: self.nstep,
+            discount: self.discount,
+            capacity_transitions: usize::try_from(self.replay_buffer_size).unwrap_or(usize::MAX),
+        }
+    }
+}
+
+/// Applies `key=value` overrides to a TOML table. Keys may be dotted (`agent.lr=1e-4`) to reach
+/// into sub-tables, which are created when missing. Values are read as TOML (`nstep=5`,
+/// `discount=0.95`, `save_snapshot=true`, `mask_source="noise:0.1"`); a value that is not valid
+/// TOML is taken as a bare string (`task=microwave`, `mask_source=noise:0.1`).
+pub fn apply_overrides(table: &mut toml::Table, overrides: &[impl AsRef<str>]) -> Result<()> {
+    for text in overrides {
+        let text = text.as_ref();
+        let Some((key, value)) = text.split_once('=') else {
+            return Err(Error::config(text, "an override must read key=value"));
+        };
+        let key = key.trim();
+        let path: Vec<&str> = key.split('.').map(str::trim).collect();
+        if path.iter().any(|part| part.is_empty()) {
+            return Err(Error::config(key, format!("override `{text}` has an empty key")));
+        }
+        let value = parse_override_value(value.trim());
+        let (last, parents) = path.split_last().expect("split never yields nothing");
+        let mut current = &mut *table;
+        for (depth, part) in parents.iter().enumerate() {
+            let entry = current.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            current = match entry {
+                toml::Value::Table(inner) => inner,
+                _ => {
+                    let field = path[..=depth].join(".");
+                    return Err(Error::config(field, format!("is not a table, so `{key}` cannot be set")));
+                }
+            };
+        }
+        current.insert(last.to_string(), value);
+    }
+    Ok(())
+}
+
+fn parse_override_value(text: &str) -> toml::Value {
+    match format!("value = {text}").parse::<toml::Table>() {
+        Ok(mut table) => table.remove("value").expect("the key was just written"),
+        Err(_) => toml::Value::String(text.to_owned()),
+    }
+}
+
+/// Parses TOML text into `T` after applying `key=value` overrides ([`apply_overrides`]).
+/// Syntax errors, unknown fields, wrong types and bad values are [`Error::Config`] with the
+/// dotted path of the offending field.
+pub fn from_toml_with_overrides<T: DeserializeOwned>(text: &str, overrides: &[impl AsRef<str>]) -> Result<T> {
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| Error::config(field_at(text, e.span()), e.message().to_owned()))?;
+    apply_overrides(&mut table, overrides)?;
+    // Re-serialise the merged table so errors carry a position, from which the field is found.
+    let merged = toml::to_string(&table).expect("a TOML table should serialize");
+    toml::from_str(&merged).map_err(|e| {
+        let message = e.message();
+        // A missing field has no line of its own: its name is in the message.
+        let field = match message.strip_prefix("missing field `").and_then(|rest| rest.split_once('`')) {
+            // The span of a missing field is its table: the whole text for the root table, the
+            // `[section]` header line otherwise.
+            Some((name, _)) => match e.span() {
+                Some(span) if span.start > 0 => format!("{}.{name}", field_at(&merged, Some(span))),
+                _ => name.to_owned(),
+            },
+            None => field_at(&merged, e.span()),
+        };
+        Error::config(field, message.to_owned())
+    })
+}
+
+/// The dotted path of the key on the line that `span` points into (`[section]` headers above it
+/// give the prefix); `<config>` when there is no position.
+fn field_at(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    let Some(span) = span else { return "<config>".to_owned() };
+    let start = span.start.min(text.len());
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+    let line = text[line_start..line_end].trim();
+    let section = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_owned());
+    let unquote = |s: &str| s.trim().trim_matches('"').trim_matches('\'').to_owned();
+    let key = match line.split_once('=') {
+        Some((key, _)) => unquote(key),
+        None if line.starts_with('[') => return unquote(line.trim_matches(|c| c == '[' || c == ']')),
+        None => return section.unwrap_or_else(|| "<config>".to_owned()),
+    };
+    match section {
+        Some(section) if !section.is_empty() => format!("{section}.{key}"),
+        _ => key,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(err: Error) -> String {
+        match err {
+            Error::Config { field, .. } => field,
+            other => panic!("expected a config error, got {other}"),
+        }
+    }
+
+    #[test]
+    fn defaults_are_the_documented_values() {
+        let config = RunConfig::from_toml_str("task = 'lift'", &[] as &[&str]).unwrap();
+        assert_eq!(config, RunConfig::new("lift"));
+        assert_eq!(config.num_train_frames, 300_000);
+        assert_eq!(config.num_seed_frames, 2_000);
+        assert_eq!(config.eval_every_frames, 10_000);
+        assert_eq!(config.num_eval_episodes, 10);
+        assert_eq!((config.frame_stack, config.action_repeat, config.image_size), (3, 1, 84));
+        assert_eq!((config.nstep, config.discount, config.batch_size), (3, 0.99, 256));
+        assert_eq!((config.gate_threshold_px, config.gate_source), (20, GateSource::Given));
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_toml() {
+        let mut config = RunConfig::new("knob");
+        config.mask_source = MaskSourceSpec::External { command: "python seg.py --fast".into() };
+        config.device = DeviceKind::Wgpu;
+        let text = config.to_toml_string();
+        assert_eq!(RunConfig::from_toml_str(&text, &[] as &[&str]).unwrap(), config);
+    }
+
+    #[test]
+    fn counts_accept_scientific_notation() {
+        let config = RunConfig::from_toml_str("task = 'knob'\nnum_train_frames = 1.1e6", &["replay_buffer_size=1e5"]).unwrap();
+        assert_eq!(config.num_train_frames, 1_100_000);
+        assert_eq!(config.replay_buffer_size, 100_000);
+        let err = RunConfig::from_toml_str("task = 'knob'\nnum_train_frames = 2.5", &[] as &[&str]).unwrap_err();
+        assert_eq!(field_of(err), "num_train_frames");
+    }
+
+    #[test]
+    fn derived_step_counts_divide_by_action_repeat() {
+        let config = RunConfig::from_toml_str("task = 'switch'", &["action_repeat=2", "num_seed_frames=4000"]).unwrap();
+        assert_eq!(config.num_train_steps(), 150_000);
+        assert_eq!(config.num_seed_steps(), 2_000);
+        assert_eq!(config.eval_every_steps(), 5_000);
+        let spec = config.replay_spec(1, 4);
+        assert_eq!((spec.height, spec.width, spec.nstep, spec.capacity_transitions), (84, 84, 3, 1_000_000));
+    }
+
+    #[test]
+    fn mask_source_specs_parse_and_print() {
+        for (text, spec) in [
+            ("gt", MaskSourceSpec::GroundTruth),
+            ("vlm", MaskSourceSpec::Vlm),
+            ("noise:0.25", MaskSourceSpec::Noise { flip_probability: 0.25 }),
+            ("external:python seg.py", MaskSourceSpec::External { command: "python seg.py".into() }),
+        ] {
+            assert_eq!(text.parse::<MaskSourceSpec>().unwrap(), spec);
+            assert_eq!(spec.to_string(), text);
+        }
+        for bad in ["noise:1.5", "noise:x", "noise", "external:", "sam"] {
+            let err = bad.parse::<MaskSourceSpec>().unwrap_err();
+            assert!(err.contains(&format!("`{bad}`")), "{err}");
+        }
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        for (text, overrides, field, needle) in [
+            ("task = 'microwave'\nnstepp = 3", vec![], "nstepp", "unknown field"),
+            ("task = 'microwave'", vec!["bogus=1"], "bogus", "unknown field"),
+            ("task = 'microwave'\nnstep = 'three'", vec![], "nstep", "invalid type"),
+            ("task = 'microwave'", vec!["device=cuda"], "device", "unknown variant"),
+            ("task = 'microwave'", vec!["mask_source=noise:2"], "mask_source", "outside [0, 1]"),
+            ("task = 'microwave'", vec!["gate_source=noisy"], "gate_source", "unknown variant"),
+            ("task = 'oven'", vec![], "task", "valid tasks are: microwave"),
+            ("task = 'microwave'", vec!["discount=1.5"], "discount", "outside (0, 1]"),
+            ("task = 'microwave'", vec!["nstep=0"], "nstep", "outside 1..=100"),
+            ("task = 'microwave'", vec!["frame_stack=0"], "frame_stack", "outside 1..=16"),
+            ("task = 'microwave'", vec!["batch_size=0"], "batch_size", "outside"),
+            ("task = 'microwave'", vec!["num_seed_frames=400000"], "num_seed_frames", "outside 0..=300000"),
+            ("task = 'microwave'", vec!["gate_threshold_px=9999"], "gate_threshold_px", "outside 0..=7056"),
+            ("task = 'microwave'", vec!["image_size=8"], "image_size", "outside"),
+            ("seed = 1", vec![], "task", "missing field `task`"),
+            ("task = 'microwave'\nseed = ", vec![], "seed", ""),
+            ("task = 'microwave'", vec!["seed"], "seed", "key=value"),
+            ("task = 'microwave'\nseed = 2", vec!["seed.x=1"], "seed", "not a table"),
+            ("task = 'microwave'", vec!["seed.x=1"], "seed", "invalid type"),
+        ] {
+            let err = RunConfig::from_toml_str(text, &overrides).unwrap_err();
+            let message = err.to_string();
+            assert!(message.contains(needle), "{text:?} {overrides:?}: {message}");
+            assert_eq!(field_of(err), field, "{text:?} {overrides:?}: {message}");
+        }
+    }
+
+    #[test]
+    fn overrides_reach_nested_tables() {
+        #[derive(Deserialize, Debug, PartialEq)]
+        #[serde(deny_unknown_fields)]
+        struct Outer {
+            run: Inner,
+            name: String,
+        }
+        #[derive(Deserialize, Debug, PartialEq)]
+        #[serde(deny_unknown_fields)]
+        struct Inner {
+            lr: f64,
+            layers: u32,
+        }
+        let text = "name = 'a'\n[run]\nlr = 0.1\nlayers = 2\n";
+        let outer: Outer = from_toml_with_overrides(text, &["run.lr=1e-4", "name=b c"]).unwrap();
+        assert_eq!(outer, Outer { run: Inner { lr: 1e-4, layers: 2 }, name: "b c".into() });
+        let err = from_toml_with_overrides::<Outer>(text, &["run.layers=two"]).unwrap_err();
+        assert_eq!(field_of(err), "run.layers");
+        let err = from_toml_with_overrides::<Outer>(text, &["run.depth=3"]).unwrap_err();
+        assert_eq!(field_of(err), "run.depth");
+        let err = from_toml_with_overrides::<Outer>("name = 'a'\n[run]\nlr = 0.1\n", &[] as &[&str]).unwrap_err();
+        assert_eq!(field_of(err), "run.layers");
+        let err = from_toml_with_overrides::<Outer>("[run]\nlr = 0.1\nlayers = 1\n", &[] as &[&str]).unwrap_err();
+        assert_eq!(field_of(err), "name");
+    }
+}

@@ -1,0 +1,264 @@
+//! The sampled minibatch and DrQ-v2's random shift, done as an integer crop on u8 data.
+
+use std::fmt;
+
+/// DrQ-v2's `RandomShiftsAug(pad=4)`: each side is replicate-padded by 4 pixels and an
+/// `H x W` window is cut at an offset drawn from `0..=8` in x and y (spec/algorithms.md 1.2).
+pub const RANDOM_SHIFT_PAD: usize = 4;
+
+/// One sampled minibatch, all buffers row-major, ready to become tensors.
+///
+/// Sample `b` of the batch is the n-step transition DrQ-v2 samples (spec/algorithms.md 1.6): an
+/// episode drawn uniformly, `idx` drawn uniformly in `1..=T - nstep + 1`, `obs` the frame stack
+/// after step `idx - 1`, `action` the action of step `idx`, `next_obs` the stack after step
+/// `idx + nstep - 1`.
+#[derive(Clone, Default, PartialEq)]
+pub struct Batch {
+    /// `B`, samples in the batch.
+    pub batch_size: usize,
+    /// `K`, frames per stack (3).
+    pub frame_stack: usize,
+    /// `H` of each frame (the shift crops back to the stored size, 84).
+    pub height: usize,
+    /// `W` of each frame.
+    pub width: usize,
+    /// `C`, masks per frame (0 for the RGB baseline).
+    pub num_concepts: usize,
+    /// `A`, action components.
+    pub action_dim: usize,
+    /// `[B, 3K, H, W]`: stacked RGB frames, oldest first, CHW per frame; shifted if requested.
+    pub obs: Vec<u8>,
+    /// `[B, 3K, H, W]`: the stack `nstep` steps later, with its own, independent shift.
+    pub next_obs: Vec<u8>,
+    /// `[B, K, C, H, W]` of 0/1: the given mask of each stacked frame of `obs`, with the **same**
+    /// shift as that sample's `obs`.
+    pub obs_masks: Vec<u8>,
+    /// `[B, K, C, H, W]` of 0/1, with the same shift as that sample's `next_obs`.
+    pub next_obs_masks: Vec<u8>,
+    /// `[B, A]`: the action taken at `obs`.
+    pub action: Vec<f32>,
+    /// `[B]`: `sum_{i<n} (prod_{k<i} gamma * d[idx+k]) * r[idx+i]`, DrQ-v2's n-step reward.
+    pub reward: Vec<f32>,
+    /// `[B]`: `prod_{i<n} gamma * d[idx+i]`; 0 when the window reaches a true terminal.
+    pub discount: Vec<f32>,
+    /// `[B, 3]`: end-effector position (m) at `obs`.
+    pub ee_pos: Vec<f32>,
+}
+
+impl fmt::Debug for Batch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "Batch(B={}, K={}, {}x{}, C={}, A={})",
+            self.batch_size, self.frame_stack, self.height, self.width, self.num_concepts, self.action_dim
+        )
+    }
+}
+
+impl Batch {
+    /// Shape of `obs` and `next_obs`: `[B, 3K, H, W]`.
+    pub fn obs_shape(&self) -> [usize; 4] {
+        [self.batch_size, 3 * self.frame_stack, self.height, self.width]
+    }
+
+    /// Shape of `obs_masks` and `next_obs_masks`: `[B, K, C, H, W]`.
+    pub fn masks_shape(&self) -> [usize; 5] {
+        [self.batch_size, self.frame_stack, self.num_concepts, self.height, self.width]
+    }
+
+    /// `[B, C, H, W]`: the masks of the newest frame of `obs` (the frame the concept head
+    /// reconstructs).
+    pub fn last_obs_masks(&self) -> Vec<u8> {
+        self.newest_frame_masks(&self.obs_masks)
+    }
+
+    /// `[B, C, H, W]`: the masks of the newest frame of `next_obs`.
+    pub fn last_next_obs_masks(&self) -> Vec<u8> {
+        self.newest_frame_masks(&self.next_obs_masks)
+    }
+
+    fn newest_frame_masks(&self, masks: &[u8]) -> Vec<u8> {
+        let per_frame = self.num_concepts * self.height * self.width;
+        let per_sample = self.frame_stack * per_frame;
+        let newest = (self.frame_stack.max(1) - 1) * per_frame;
+        let mut out = Vec::with_capacity(self.batch_size * per_frame);
+        for sample in masks.chunks_exact(per_sample.max(1)).take(self.batch_size) {
+            out.extend_from_slice(&sample[newest..newest + per_frame]);
+        }
+        out
+    }
+
+    /// Sets the shape and sizes every buffer for it; contents are then overwritten by sampling.
+    pub(crate) fn reshape(
+        &mut self,
+        batch_size: usize,
+        frame_stack: usize,
+        height: usize,
+        width: usize,
+        num_concepts: usize,
+        action_dim: usize,
+    ) {
+        self.batch_size = batch_size;
+        self.frame_stack = frame_stack;
+        self.height = height;
+        self.width = width;
+        self.num_concepts = num_concepts;
+        self.action_dim = action_dim;
+        let frames = batch_size * 3 * frame_stack * height * width;
+        let masks = batch_size * frame_stack * num_concepts * height * width;
+        self.obs.resize(frames, 0);
+        self.next_obs.resize(frames, 0);
+        self.obs_masks.resize(masks, 0);
+        self.next_obs_masks.resize(masks, 0);
+        self.action.resize(batch_size * action_dim, 0.0);
+        self.reward.resize(batch_size, 0.0);
+        self.discount.resize(batch_size, 0.0);
+        self.ee_pos.resize(batch_size * 3, 0.0);
+    }
+}
+
+/// A random-shift offset, as DrQ-v2 draws it: `(sx, sy)` each in `0..=2 * pad`. The window starts
+/// at `(sx, sy)` of the padded image, so `(pad, pad)` is the identity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shift {
+    /// Horizontal offset into the padded image, `0..=2 * RANDOM_SHIFT_PAD`.
+    pub sx: usize,
+    /// Vertical offset into the padded image, `0..=2 * RANDOM_SHIFT_PAD`.
+    pub sy: usize,
+}
+
+impl Shift {
+    /// No shift: the window sits exactly on the original image.
+    pub const IDENTITY: Shift = Shift { sx: RANDOM_SHIFT_PAD, sy: RANDOM_SHIFT_PAD };
+
+    fn offsets(self) -> (isize, isize) {
+        (self.sx as isize - RANDOM_SHIFT_PAD as isize, self.sy as isize - RANDOM_SHIFT_PAD as isize)
+    }
+}
+
+/// Shifts one row: `out[j] = row[clamp(j + dx, 0, W - 1)]`.
+#[inline]
+fn shift_row(row: &[u8], dx: isize, out: &mut [u8]) {
+    let width = row.len();
+    if dx >= 0 {
+        let dx = (dx as usize).min(width - 1);
+        out[..width - dx].copy_from_slice(&row[dx..]);
+        out[width - dx..].fill(row[width - 1]);
+    } else {
+        let dx = ((-dx) as usize).min(width - 1);
+        out[..dx].fill(row[0]);
+        out[dx..].copy_from_slice(&row[..width - dx]);
+    }
+}
+
+fn source_row(i: usize, dy: isize, height: usize) -> usize {
+    (i as isize + dy).clamp(0, height as isize - 1) as usize
+}
+
+/// Random shift of one `H x W` plane: `out[i][j] = padded[i + sy][j + sx]`, where `padded` is
+/// `plane` replicate-padded by [`RANDOM_SHIFT_PAD`] on every side. Equivalently,
+/// `out[i][j] = plane[clamp(i + sy - pad)][clamp(j + sx - pad)]`, which is what is computed, one
+/// row copy at a time.
+pub fn shift_plane(plane: &[u8], height: usize, width: usize, shift: Shift, out: &mut [u8]) {
+    assert_eq!(plane.len(), height * width, "shift_plane input size");
+    assert_eq!(out.len(), height * width, "shift_plane output size");
+    if shift == Shift::IDENTITY {
+        out.copy_from_slice(plane);
+        return;
+    }
+    let (dx, dy) = shift.offsets();
+    for (i, out_row) in out.chunks_exact_mut(width).enumerate() {
+        let r = source_row(i, dy, height);
+        shift_row(&plane[r * width..(r + 1) * width], dx, out_row);
+    }
+}
+
+/// [`shift_plane`] for a mask stored as byte-aligned packed rows (`row_bytes` per row), unpacking
+/// to 0/1 bytes on the way. `scratch` holds one unpacked row, `8 * row_bytes` long.
+pub(crate) fn shift_packed_mask(
+    packed: &[u8],
+    height: usize,
+    width: usize,
+    row_bytes: usize,
+    shift: Shift,
+    scratch: &mut [u8],
+    out: &mut [u8],
+) {
+    debug_assert_eq!(packed.len(), height * row_bytes);
+    debug_assert_eq!(scratch.len(), 8 * row_bytes);
+    let (dx, dy) = shift.offsets();
+    for (i, out_row) in out.chunks_exact_mut(width).enumerate() {
+        let r = source_row(i, dy, height);
+        super::episode::unpack_row(&packed[r * row_bytes..(r + 1) * row_bytes], scratch);
+        shift_row(&scratch[..width], dx, out_row);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition: replicate-pad, then cut the window at (sx, sy).
+    fn padded_crop(plane: &[u8], height: usize, width: usize, shift: Shift) -> Vec<u8> {
+        let pad = RANDOM_SHIFT_PAD;
+        let (ph, pw) = (height + 2 * pad, width + 2 * pad);
+        let mut padded = vec![0u8; ph * pw];
+        for y in 0..ph {
+            for x in 0..pw {
+                let sy = y.saturating_sub(pad).min(height - 1);
+                let sx = x.saturating_sub(pad).min(width - 1);
+                padded[y * pw + x] = plane[sy * width + sx];
+            }
+        }
+        let mut out = Vec::with_capacity(height * width);
+        for i in 0..height {
+            for j in 0..width {
+                out.push(padded[(i + shift.sy) * pw + j + shift.sx]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_shift_equals_the_padded_crop() {
+        let (height, width) = (11, 13);
+        let plane: Vec<u8> = (0..height * width).map(|i| (i * 7 % 251) as u8).collect();
+        for sy in 0..=2 * RANDOM_SHIFT_PAD {
+            for sx in 0..=2 * RANDOM_SHIFT_PAD {
+                let shift = Shift { sx, sy };
+                let mut out = vec![0u8; height * width];
+                shift_plane(&plane, height, width, shift, &mut out);
+                assert_eq!(out, padded_crop(&plane, height, width, shift), "{shift:?}");
+            }
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn zero_shift_is_identity(
+            height in 1usize..20, width in 1usize..20, seed in proptest::num::u8::ANY
+        ) {
+            let plane: Vec<u8> = (0..height * width).map(|i| (i as u8).wrapping_mul(31) ^ seed).collect();
+            let mut out = vec![0u8; height * width];
+            shift_plane(&plane, height, width, Shift::IDENTITY, &mut out);
+            proptest::prop_assert_eq!(&out, &plane);
+            // The row-wise path must agree with the identity shortcut.
+            let mut rowwise = vec![0u8; height * width];
+            for (i, row) in rowwise.chunks_exact_mut(width).enumerate() {
+                shift_row(&plane[i * width..(i + 1) * width], 0, row);
+            }
+            proptest::prop_assert_eq!(&rowwise, &plane);
+        }
+
+        #[test]
+        fn shifts_of_tiny_planes_match_the_definition(
+            height in 1usize..6, width in 1usize..6, sx in 0usize..=8, sy in 0usize..=8
+        ) {
+            let plane: Vec<u8> = (0..height * width).map(|i| i as u8).collect();
+            let shift = Shift { sx, sy };
+            let mut out = vec![0u8; height * width];
+            shift_plane(&plane, height, width, shift, &mut out);
+            proptest::prop_assert_eq!(out, padded_crop(&plane, height, width, shift));
+        }
+    }
+}
