@@ -4,6 +4,7 @@
 //!
 //! `cargo run --release -p cde-render --example snapshot -- [OUT_DIR]` (default: `./snapshot`).
 
+use std::f32::consts::FRAC_PI_2;
 use std::path::PathBuf;
 
 use cde_render::{Camera, Instance, Light, Material, MeshDesc, Renderer, RendererBuilder, Scene};
@@ -19,7 +20,10 @@ const TABLE: u16 = 6;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     tracing_subscriber::fmt().with_env_filter("info").init();
-    let out_dir = std::env::args().nth(1).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("snapshot"));
+    let out_dir = std::env::args()
+        .nth(1)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("snapshot"));
     std::fs::create_dir_all(&out_dir)?;
 
     let plain = RendererBuilder::new().max_batch(1).build()?;
@@ -31,20 +35,43 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     frame.rgb.save_png(out_dir.join("rgb.png"))?;
     smooth.rgb.save_png(out_dir.join("rgb_supersampled.png"))?;
     frame.id_image().save_png(out_dir.join("ids.png"))?;
-    frame.mask_of(&[CUBE]).save_png(out_dir.join("mask_cube.png"))?;
-    for (name, id) in [("cube", CUBE), ("ball", BALL), ("capsule", CAPSULE), ("can", CAN), ("rock", ROCK), ("table", TABLE)] {
-        println!("{name:>8} (id {id}): {:4} pixels", frame.mask_of(&[id]).count());
+    frame
+        .mask_of(&[CUBE])
+        .save_png(out_dir.join("mask_cube.png"))?;
+    for (name, id) in [
+        ("cube", CUBE),
+        ("ball", BALL),
+        ("capsule", CAPSULE),
+        ("can", CAN),
+        ("rock", ROCK),
+        ("table", TABLE),
+    ] {
+        println!(
+            "{name:>8} (id {id}): {:4} pixels",
+            frame.mask_of(&[id]).count()
+        );
     }
-    println!("wrote {}/{{rgb,rgb_supersampled,ids,mask_cube}}.png", out_dir.display());
+    println!(
+        "wrote {}/{{rgb,rgb_supersampled,ids,mask_cube}}.png",
+        out_dir.display()
+    );
     Ok(())
 }
 
 /// A z-up world: floor, table, five objects on it, a camera above the front edge looking down.
 fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
-    let unit_cube = renderer.upload_mesh(&MeshDesc::Cuboid { half_extents: Vec3::splat(0.5) })?;
+    let unit_cube = renderer.upload_mesh(&MeshDesc::Cuboid {
+        half_extents: Vec3::splat(0.5),
+    })?;
     let ball = renderer.upload_mesh(&MeshDesc::Sphere { radius: 0.05 })?;
-    let capsule = renderer.upload_mesh(&MeshDesc::Capsule { half_height: 0.06, radius: 0.025 })?;
-    let can = renderer.upload_mesh(&MeshDesc::Cylinder { half_height: 0.06, radius: 0.035 })?;
+    let capsule = renderer.upload_mesh(&MeshDesc::Capsule {
+        half_height: 0.06,
+        radius: 0.025,
+    })?;
+    let can = renderer.upload_mesh(&MeshDesc::Cylinder {
+        half_height: 0.06,
+        radius: 0.035,
+    })?;
     let rock = renderer.upload_mesh(&MeshDesc::ConvexHull {
         points: vec![
             Vec3::new(0.05, 0.0, 0.0),
@@ -55,38 +82,103 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
         ],
     })?;
 
-    let boxed = |center: Vec3, size: Vec3| Mat4::from_scale_rotation_translation(size, Quat::IDENTITY, center);
+    let boxed = |center: Vec3, size: Vec3| {
+        Mat4::from_scale_rotation_translation(size, Quat::IDENTITY, center)
+    };
     let mut scene = Scene::new(
-        Camera::look_at(Vec3::new(0.0, -0.55, 1.25), Vec3::new(0.0, 0.0, 0.8), Vec3::Z).with_fovy_deg(60.0),
+        Camera::look_at(
+            Vec3::new(0.0, -0.55, 1.25),
+            Vec3::new(0.0, 0.0, 0.8),
+            Vec3::Z,
+        )
+        .with_fovy_deg(60.0),
     );
-    scene.light = Light { direction: Vec3::new(0.4, -0.6, 1.0), ..Light::default() };
-    let wood = Material { color: [0.55, 0.4, 0.25], specular: 0.05 };
+    scene.light = Light {
+        direction: Vec3::new(0.4, -0.6, 1.0),
+        ..Light::default()
+    };
+    let wood = Material {
+        color: [0.55, 0.4, 0.25],
+        specular: 0.05,
+    };
     scene.instances = vec![
         // Floor and table legs carry id 0: never masked.
-        Instance::new(unit_cube, boxed(Vec3::new(0.0, 0.0, -0.01), Vec3::new(4.0, 4.0, 0.02)), Material::diffuse([0.35, 0.35, 0.38]), 0),
-        Instance::new(unit_cube, boxed(Vec3::new(0.0, 0.0, 0.77), Vec3::new(0.8, 0.6, 0.06)), wood, TABLE),
-        Instance::new(unit_cube, boxed(Vec3::new(-0.35, -0.25, 0.37), Vec3::new(0.05, 0.05, 0.74)), wood, 0),
-        Instance::new(unit_cube, boxed(Vec3::new(0.35, -0.25, 0.37), Vec3::new(0.05, 0.05, 0.74)), wood, 0),
         Instance::new(
             unit_cube,
-            Mat4::from_scale_rotation_translation(Vec3::splat(0.08), Quat::from_rotation_z(0.5), Vec3::new(-0.12, 0.02, 0.84)),
-            Material { color: [0.85, 0.15, 0.12], specular: 0.2 },
+            boxed(Vec3::new(0.0, 0.0, -0.01), Vec3::new(4.0, 4.0, 0.02)),
+            Material::diffuse([0.35, 0.35, 0.38]),
+            0,
+        ),
+        Instance::new(
+            unit_cube,
+            boxed(Vec3::new(0.0, 0.0, 0.77), Vec3::new(0.8, 0.6, 0.06)),
+            wood,
+            TABLE,
+        ),
+        Instance::new(
+            unit_cube,
+            boxed(Vec3::new(-0.35, -0.25, 0.37), Vec3::new(0.05, 0.05, 0.74)),
+            wood,
+            0,
+        ),
+        Instance::new(
+            unit_cube,
+            boxed(Vec3::new(0.35, -0.25, 0.37), Vec3::new(0.05, 0.05, 0.74)),
+            wood,
+            0,
+        ),
+        Instance::new(
+            unit_cube,
+            Mat4::from_scale_rotation_translation(
+                Vec3::splat(0.08),
+                Quat::from_rotation_z(0.5),
+                Vec3::new(-0.12, 0.02, 0.84),
+            ),
+            Material {
+                color: [0.85, 0.15, 0.12],
+                specular: 0.2,
+            },
             CUBE,
         ),
-        Instance::new(ball, Mat4::from_translation(Vec3::new(0.12, 0.08, 0.85)), Material { color: [0.15, 0.7, 0.2], specular: 0.5 }, BALL),
+        Instance::new(
+            ball,
+            Mat4::from_translation(Vec3::new(0.12, 0.08, 0.85)),
+            Material {
+                color: [0.15, 0.7, 0.2],
+                specular: 0.5,
+            },
+            BALL,
+        ),
         Instance::new(
             capsule,
-            Mat4::from_rotation_translation(Quat::from_rotation_z(1.2) * Quat::from_rotation_x(1.5708), Vec3::new(0.05, -0.12, 0.825)),
-            Material { color: [0.2, 0.3, 0.85], specular: 0.3 },
+            Mat4::from_rotation_translation(
+                Quat::from_rotation_z(1.2) * Quat::from_rotation_x(FRAC_PI_2),
+                Vec3::new(0.05, -0.12, 0.825),
+            ),
+            Material {
+                color: [0.2, 0.3, 0.85],
+                specular: 0.3,
+            },
             CAPSULE,
         ),
         Instance::new(
             can,
-            Mat4::from_rotation_translation(Quat::from_rotation_x(1.5708), Vec3::new(0.25, -0.05, 0.86)),
-            Material { color: [0.9, 0.8, 0.1], specular: 0.6 },
+            Mat4::from_rotation_translation(
+                Quat::from_rotation_x(FRAC_PI_2),
+                Vec3::new(0.25, -0.05, 0.86),
+            ),
+            Material {
+                color: [0.9, 0.8, 0.1],
+                specular: 0.6,
+            },
             CAN,
         ),
-        Instance::new(rock, Mat4::from_translation(Vec3::new(-0.25, -0.1, 0.81)), Material::diffuse([0.6, 0.3, 0.7]), ROCK),
+        Instance::new(
+            rock,
+            Mat4::from_translation(Vec3::new(-0.25, -0.1, 0.81)),
+            Material::diffuse([0.6, 0.3, 0.7]),
+            ROCK,
+        ),
     ];
     Ok(scene)
 }

@@ -61,7 +61,9 @@ pub enum Error {
         instance: usize,
     },
     /// A material colour or specular weight is not finite.
-    #[error("scene {scene}, instance {instance}: material has a non-finite colour or specular weight")]
+    #[error(
+        "scene {scene}, instance {instance}: material has a non-finite colour or specular weight"
+    )]
     NonFiniteMaterial {
         /// Index of the scene in the batch.
         scene: usize,
@@ -127,14 +129,21 @@ mod tests {
 
     #[test]
     fn no_adapter_message_names_the_package_to_install() {
-        let message = Error::NoAdapter { backends: "VULKAN".into() }.to_string();
+        let message = Error::NoAdapter {
+            backends: "VULKAN".into(),
+        }
+        .to_string();
         assert!(message.contains("mesa-vulkan-drivers"), "{message}");
         assert!(message.contains("VULKAN"), "{message}");
     }
 
     #[test]
     fn converts_into_the_core_env_error() {
-        let core: cde_core::Error = Error::BatchTooLarge { got: 9, max_batch: 8 }.into();
+        let core: cde_core::Error = Error::BatchTooLarge {
+            got: 9,
+            max_batch: 8,
+        }
+        .into();
         assert!(matches!(core, cde_core::Error::Env(_)));
         assert!(core.to_string().contains("max_batch"), "{core}");
     }

@@ -25,7 +25,10 @@ impl Frame {
 
     /// The object id at pixel (x, y), x from the left, y from the top.
     pub fn id_at(&self, x: u32, y: u32) -> u16 {
-        assert!(x < self.width() && y < self.height(), "pixel ({x}, {y}) is outside the frame");
+        assert!(
+            x < self.width() && y < self.height(),
+            "pixel ({x}, {y}) is outside the frame"
+        );
         self.ids[(y * self.width() + x) as usize]
     }
 
@@ -33,7 +36,9 @@ impl Frame {
     /// objects. Asking for id 0 includes the background.
     pub fn mask_of(&self, object_ids: &[u16]) -> Mask {
         let width = self.width();
-        Mask::from_fn(width, self.height(), |x, y| object_ids.contains(&self.ids[(y * width + x) as usize]))
+        Mask::from_fn(width, self.height(), |x, y| {
+            object_ids.contains(&self.ids[(y * width + x) as usize])
+        })
     }
 
     /// The ids as a colour picture for eyeballing: background black, every other id a fixed,
@@ -66,7 +71,10 @@ mod tests {
 
     fn frame() -> Frame {
         // 3x2: ids by pixel, row 0 first.
-        Frame { rgb: Image::new(3, 2, 3), ids: vec![0, 5, 5, 7, 0, 5] }
+        Frame {
+            rgb: Image::new(3, 2, 3),
+            ids: vec![0, 5, 5, 7, 0, 5],
+        }
     }
 
     #[test]

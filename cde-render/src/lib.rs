@@ -30,8 +30,10 @@
 //! ```
 #![deny(missing_docs)]
 
+mod batch;
 mod error;
 mod frame;
+mod gpu;
 mod mesh;
 mod renderer;
 mod scene;
@@ -41,4 +43,4 @@ pub use frame::Frame;
 pub use mesh::{MeshDesc, MeshId};
 pub use renderer::{Renderer, RendererBuilder};
 pub use scene::{Camera, Instance, Light, Material, Scene};
-pub use wgpu;
+pub use {glam, wgpu};

@@ -83,8 +83,12 @@ pub(crate) struct MeshData {
 
 impl MeshData {
     fn push_vertex(&mut self, position: Vec3, normal: Vec3) -> u32 {
-        let index = u32::try_from(self.vertices.len()).expect("a primitive has fewer than 2^32 vertices");
-        self.vertices.push(Vertex { position: position.to_array(), normal: normal.to_array() });
+        let index =
+            u32::try_from(self.vertices.len()).expect("a primitive has fewer than 2^32 vertices");
+        self.vertices.push(Vertex {
+            position: position.to_array(),
+            normal: normal.to_array(),
+        });
         index
     }
 
@@ -108,12 +112,18 @@ impl MeshDesc {
                 positive("sphere radius", *radius)?;
                 Ok(sphere(*radius))
             }
-            MeshDesc::Capsule { half_height, radius } => {
+            MeshDesc::Capsule {
+                half_height,
+                radius,
+            } => {
                 positive("capsule half_height", *half_height)?;
                 positive("capsule radius", *radius)?;
                 Ok(capsule(*half_height, *radius))
             }
-            MeshDesc::Cylinder { half_height, radius } => {
+            MeshDesc::Cylinder {
+                half_height,
+                radius,
+            } => {
                 positive("cylinder half_height", *half_height)?;
                 positive("cylinder radius", *radius)?;
                 Ok(cylinder(*half_height, *radius))
@@ -127,7 +137,9 @@ fn positive(what: &str, value: f32) -> Result<()> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(Error::InvalidMesh { reason: format!("{what} is {value}; it must be finite and > 0") })
+        Err(Error::InvalidMesh {
+            reason: format!("{what} is {value}; it must be finite and > 0"),
+        })
     }
 }
 
@@ -176,7 +188,11 @@ fn revolve(mesh: &mut MeshData, rings: &[Ring]) {
             let angle = std::f32::consts::TAU * segment as f32 / segments as f32;
             let (sin, cos) = angle.sin_cos();
             let position = Vec3::new(ring.radius * cos, ring.y, ring.radius * sin);
-            let normal = Vec3::new(ring.normal_radial * cos, ring.normal_y, ring.normal_radial * sin);
+            let normal = Vec3::new(
+                ring.normal_radial * cos,
+                ring.normal_y,
+                ring.normal_radial * sin,
+            );
             mesh.push_vertex(position, normal.normalize());
         }
     }
@@ -198,19 +214,35 @@ fn revolve(mesh: &mut MeshData, rings: &[Ring]) {
 
 /// Rings of a hemisphere-like arc: polar angles from `start` to `end` (radians from +Y), centred at
 /// height `center_y`.
-fn arc_rings(radius: f32, center_y: f32, start: f32, end: f32, steps: u32) -> impl Iterator<Item = Ring> {
+fn arc_rings(
+    radius: f32,
+    center_y: f32,
+    start: f32,
+    end: f32,
+    steps: u32,
+) -> impl Iterator<Item = Ring> {
     (0..=steps).map(move |step| {
         let polar = start + (end - start) * step as f32 / steps as f32;
         let (sin, cos) = polar.sin_cos();
         // Exact zeros at the poles, so that they are recognised as such.
-        let sin = if polar == 0.0 || polar == std::f32::consts::PI { 0.0 } else { sin };
-        Ring { radius: radius * sin, y: center_y + radius * cos, normal_radial: sin, normal_y: cos }
+        let sin = if polar == 0.0 || polar == std::f32::consts::PI {
+            0.0
+        } else {
+            sin
+        };
+        Ring {
+            radius: radius * sin,
+            y: center_y + radius * cos,
+            normal_radial: sin,
+            normal_y: cos,
+        }
     })
 }
 
 fn sphere(radius: f32) -> MeshData {
     let mut mesh = MeshData::default();
-    let rings: Vec<Ring> = arc_rings(radius, 0.0, 0.0, std::f32::consts::PI, ROUND_SEGMENTS / 2).collect();
+    let rings: Vec<Ring> =
+        arc_rings(radius, 0.0, 0.0, std::f32::consts::PI, ROUND_SEGMENTS / 2).collect();
     revolve(&mut mesh, &rings);
     mesh
 }
@@ -229,7 +261,12 @@ fn capsule(half_height: f32, radius: f32) -> MeshData {
 
 fn cylinder(half_height: f32, radius: f32) -> MeshData {
     let mut mesh = MeshData::default();
-    let side = |y| Ring { radius, y, normal_radial: 1.0, normal_y: 0.0 };
+    let side = |y| Ring {
+        radius,
+        y,
+        normal_radial: 1.0,
+        normal_y: 0.0,
+    };
     revolve(&mut mesh, &[side(half_height), side(-half_height)]);
     for (y, normal) in [(half_height, Vec3::Y), (-half_height, Vec3::NEG_Y)] {
         let center = mesh.push_vertex(Vec3::new(0.0, y, 0.0), normal);
@@ -257,19 +294,32 @@ fn cylinder(half_height: f32, radius: f32) -> MeshData {
 fn convex_hull(points: &[Vec3]) -> Result<MeshData> {
     if points.len() < 4 {
         return Err(Error::InvalidMesh {
-            reason: format!("a convex hull needs at least 4 points, got {}", points.len()),
+            reason: format!(
+                "a convex hull needs at least 4 points, got {}",
+                points.len()
+            ),
         });
     }
     if let Some(index) = points.iter().position(|point| !point.is_finite()) {
-        return Err(Error::InvalidMesh { reason: format!("convex hull point {index} is not finite: {}", points[index]) });
+        return Err(Error::InvalidMesh {
+            reason: format!("convex hull point {index} is not finite: {}", points[index]),
+        });
     }
-    let (vertices, triangles) = parry3d::transformation::try_convex_hull(points).map_err(|error| Error::InvalidMesh {
-        reason: format!("convex hull of {} points failed ({error:?}); are they all in one plane?", points.len()),
-    })?;
+    let (vertices, triangles) =
+        parry3d::transformation::try_convex_hull(points).map_err(|error| Error::InvalidMesh {
+            reason: format!(
+                "convex hull of {} points failed ({error:?}); are they all in one plane?",
+                points.len()
+            ),
+        })?;
     let centroid = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
     let mut mesh = MeshData::default();
     for [a, b, c] in triangles {
-        let (mut pa, pb, mut pc) = (vertices[a as usize], vertices[b as usize], vertices[c as usize]);
+        let (mut pa, pb, mut pc) = (
+            vertices[a as usize],
+            vertices[b as usize],
+            vertices[c as usize],
+        );
         let mut normal = (pb - pa).cross(pc - pa);
         if normal.length_squared() <= f32::EPSILON * f32::EPSILON {
             continue;
@@ -291,15 +341,22 @@ fn convex_hull(points: &[Vec3]) -> Result<MeshData> {
         .indices
         .chunks(3)
         .map(|t| {
-            let [a, b, c] = [0, 1, 2].map(|k| Vec3::from(mesh.vertices[t[k] as usize].position) - centroid);
+            let [a, b, c] =
+                [0, 1, 2].map(|k| Vec3::from(mesh.vertices[t[k] as usize].position) - centroid);
             a.dot(b.cross(c)) / 6.0
         })
         .sum();
-    let (low, high) = vertices.iter().fold((Vec3::MAX, Vec3::MIN), |(l, h), p| (l.min(*p), h.max(*p)));
+    let (low, high) = vertices
+        .iter()
+        .fold((Vec3::MAX, Vec3::MIN), |(l, h), p| (l.min(*p), h.max(*p)));
     let extent = (high - low).max_element();
-    if !(volume > 1e-6 * extent * extent * extent) {
+    // (Written so that a NaN volume also counts as flat.)
+    if volume.is_nan() || volume <= 1e-6 * extent * extent * extent {
         return Err(Error::InvalidMesh {
-            reason: format!("convex hull of {} points is flat (all points in one plane)", points.len()),
+            reason: format!(
+                "convex hull of {} points is flat (all points in one plane)",
+                points.len()
+            ),
         });
     }
     Ok(mesh)
@@ -311,10 +368,27 @@ mod tests {
 
     fn all_shapes() -> Vec<(&'static str, MeshDesc)> {
         vec![
-            ("cuboid", MeshDesc::Cuboid { half_extents: Vec3::new(0.5, 0.2, 0.1) }),
+            (
+                "cuboid",
+                MeshDesc::Cuboid {
+                    half_extents: Vec3::new(0.5, 0.2, 0.1),
+                },
+            ),
             ("sphere", MeshDesc::Sphere { radius: 0.3 }),
-            ("capsule", MeshDesc::Capsule { half_height: 0.2, radius: 0.05 }),
-            ("cylinder", MeshDesc::Cylinder { half_height: 0.1, radius: 0.4 }),
+            (
+                "capsule",
+                MeshDesc::Capsule {
+                    half_height: 0.2,
+                    radius: 0.05,
+                },
+            ),
+            (
+                "cylinder",
+                MeshDesc::Cylinder {
+                    half_height: 0.1,
+                    radius: 0.4,
+                },
+            ),
             (
                 "hull",
                 MeshDesc::ConvexHull {
@@ -337,19 +411,38 @@ mod tests {
     fn triangles_wind_counter_clockwise_seen_from_outside() {
         for (name, desc) in all_shapes() {
             let mesh = desc.tessellate().unwrap();
-            assert!(mesh.indices.len() % 3 == 0 && !mesh.indices.is_empty(), "{name}");
-            let positions: Vec<Vec3> = mesh.vertices.iter().map(|v| Vec3::from(v.position)).collect();
+            assert!(
+                mesh.indices.len() % 3 == 0 && !mesh.indices.is_empty(),
+                "{name}"
+            );
+            let positions: Vec<Vec3> = mesh
+                .vertices
+                .iter()
+                .map(|v| Vec3::from(v.position))
+                .collect();
             let interior = positions.iter().copied().sum::<Vec3>() / positions.len() as f32;
             for triangle in mesh.indices.chunks(3) {
                 let [a, b, c] = [0, 1, 2].map(|k| triangle[k] as usize);
                 let face = (positions[b] - positions[a]).cross(positions[c] - positions[a]);
-                assert!(face.length() > 0.0, "{name}: degenerate triangle {triangle:?}");
+                assert!(
+                    face.length() > 0.0,
+                    "{name}: degenerate triangle {triangle:?}"
+                );
                 let outward = (positions[a] + positions[b] + positions[c]) / 3.0 - interior;
-                assert!(face.dot(outward) > 0.0, "{name}: triangle {triangle:?} faces inwards");
+                assert!(
+                    face.dot(outward) > 0.0,
+                    "{name}: triangle {triangle:?} faces inwards"
+                );
                 for k in [a, b, c] {
                     let normal = Vec3::from(mesh.vertices[k].normal);
-                    assert!((normal.length() - 1.0).abs() < 1e-5, "{name}: normal not unit");
-                    assert!(normal.dot(face) > 0.0, "{name}: vertex normal disagrees with its face");
+                    assert!(
+                        (normal.length() - 1.0).abs() < 1e-5,
+                        "{name}: normal not unit"
+                    );
+                    assert!(
+                        normal.dot(face) > 0.0,
+                        "{name}: vertex normal disagrees with its face"
+                    );
                 }
             }
         }
@@ -367,39 +460,87 @@ mod tests {
             (low, high)
         };
         let close = |a: Vec3, b: Vec3| (a - b).abs().max_element() < 1e-5;
-        let (low, high) = extent(MeshDesc::Cuboid { half_extents: Vec3::new(0.5, 0.2, 0.1) });
+        let (low, high) = extent(MeshDesc::Cuboid {
+            half_extents: Vec3::new(0.5, 0.2, 0.1),
+        });
         assert!(close(low, Vec3::new(-0.5, -0.2, -0.1)) && close(high, Vec3::new(0.5, 0.2, 0.1)));
-        let (low, high) = extent(MeshDesc::Capsule { half_height: 0.2, radius: 0.05 });
-        assert!(close(low, Vec3::new(-0.05, -0.25, -0.05)) && close(high, Vec3::new(0.05, 0.25, 0.05)), "{low} {high}");
-        let (low, high) = extent(MeshDesc::Cylinder { half_height: 0.1, radius: 0.4 });
-        assert!(close(low, Vec3::new(-0.4, -0.1, -0.4)) && close(high, Vec3::new(0.4, 0.1, 0.4)), "{low} {high}");
+        let (low, high) = extent(MeshDesc::Capsule {
+            half_height: 0.2,
+            radius: 0.05,
+        });
+        assert!(
+            close(low, Vec3::new(-0.05, -0.25, -0.05)) && close(high, Vec3::new(0.05, 0.25, 0.05)),
+            "{low} {high}"
+        );
+        let (low, high) = extent(MeshDesc::Cylinder {
+            half_height: 0.1,
+            radius: 0.4,
+        });
+        assert!(
+            close(low, Vec3::new(-0.4, -0.1, -0.4)) && close(high, Vec3::new(0.4, 0.1, 0.4)),
+            "{low} {high}"
+        );
         let (low, high) = extent(MeshDesc::Sphere { radius: 0.3 });
-        assert!(close(low, Vec3::splat(-0.3)) && close(high, Vec3::splat(0.3)), "{low} {high}");
+        assert!(
+            close(low, Vec3::splat(-0.3)) && close(high, Vec3::splat(0.3)),
+            "{low} {high}"
+        );
     }
 
     #[test]
     fn the_hull_drops_interior_points() {
         let desc = &all_shapes()[4].1;
         let mesh = desc.tessellate().unwrap();
-        assert!(mesh.vertices.iter().all(|v| Vec3::from(v.position) != Vec3::new(0.1, 0.1, 0.1)));
+        assert!(
+            mesh.vertices
+                .iter()
+                .all(|v| Vec3::from(v.position) != Vec3::new(0.1, 0.1, 0.1))
+        );
     }
 
     #[test]
     fn bad_descriptions_are_errors_that_name_the_field() {
         let cases = [
             (MeshDesc::Sphere { radius: 0.0 }, "sphere radius"),
-            (MeshDesc::Cuboid { half_extents: Vec3::new(1.0, f32::NAN, 1.0) }, "half_extents.y"),
-            (MeshDesc::Capsule { half_height: -1.0, radius: 0.1 }, "capsule half_height"),
-            (MeshDesc::Cylinder { half_height: 1.0, radius: f32::INFINITY }, "cylinder radius"),
-            (MeshDesc::ConvexHull { points: vec![Vec3::ZERO, Vec3::X, Vec3::Y] }, "at least 4 points"),
             (
-                MeshDesc::ConvexHull { points: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)] },
+                MeshDesc::Cuboid {
+                    half_extents: Vec3::new(1.0, f32::NAN, 1.0),
+                },
+                "half_extents.y",
+            ),
+            (
+                MeshDesc::Capsule {
+                    half_height: -1.0,
+                    radius: 0.1,
+                },
+                "capsule half_height",
+            ),
+            (
+                MeshDesc::Cylinder {
+                    half_height: 1.0,
+                    radius: f32::INFINITY,
+                },
+                "cylinder radius",
+            ),
+            (
+                MeshDesc::ConvexHull {
+                    points: vec![Vec3::ZERO, Vec3::X, Vec3::Y],
+                },
+                "at least 4 points",
+            ),
+            (
+                MeshDesc::ConvexHull {
+                    points: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)],
+                },
                 "plane",
             ),
         ];
         for (desc, needle) in cases {
             let message = desc.tessellate().unwrap_err().to_string();
-            assert!(message.contains(needle), "{message:?} should mention {needle:?}");
+            assert!(
+                message.contains(needle),
+                "{message:?} should mention {needle:?}"
+            );
         }
     }
 }

@@ -18,7 +18,10 @@ pub struct Material {
 impl Material {
     /// A material with the given diffuse colour and a faint highlight (`specular` 0.1).
     pub fn diffuse(color: [f32; 3]) -> Material {
-        Material { color, specular: 0.1 }
+        Material {
+            color,
+            specular: 0.1,
+        }
     }
 }
 
@@ -46,8 +49,18 @@ pub struct Instance {
 
 impl Instance {
     /// An instance of `mesh` at `world_from_local`.
-    pub fn new(mesh: MeshId, world_from_local: Mat4, material: Material, object_id: u16) -> Instance {
-        Instance { mesh, world_from_local, material, object_id }
+    pub fn new(
+        mesh: MeshId,
+        world_from_local: Mat4,
+        material: Material,
+        object_id: u16,
+    ) -> Instance {
+        Instance {
+            mesh,
+            world_from_local,
+            material,
+            object_id,
+        }
     }
 }
 
@@ -85,7 +98,12 @@ impl Camera {
         let right = up.cross(back).normalize();
         let camera_up = back.cross(right);
         Camera {
-            world_from_camera: Affine3A::from_cols(right.into(), camera_up.into(), back.into(), eye.into()),
+            world_from_camera: Affine3A::from_cols(
+                right.into(),
+                camera_up.into(),
+                back.into(),
+                eye.into(),
+            ),
             fovy_deg: Camera::DEFAULT_FOVY_DEG,
             near: Camera::DEFAULT_NEAR,
             far: Camera::DEFAULT_FAR,
@@ -130,15 +148,25 @@ impl Camera {
             return None;
         }
         let ndc = Vec2::new(clip.x, clip.y) / clip.w;
-        Some(Vec2::new((ndc.x + 1.0) * 0.5 * width as f32, (1.0 - ndc.y) * 0.5 * height as f32))
+        Some(Vec2::new(
+            (ndc.x + 1.0) * 0.5 * width as f32,
+            (1.0 - ndc.y) * 0.5 * height as f32,
+        ))
     }
 
     /// Why this camera cannot be used, if it cannot.
     pub(crate) fn problem(&self) -> Option<String> {
         if !(self.fovy_deg > 0.0 && self.fovy_deg < 180.0) {
-            return Some(format!("fovy_deg is {}; it must lie in (0, 180)", self.fovy_deg));
+            return Some(format!(
+                "fovy_deg is {}; it must lie in (0, 180)",
+                self.fovy_deg
+            ));
         }
-        if !(self.near > 0.0 && self.near.is_finite() && self.far > self.near && self.far.is_finite()) {
+        if !(self.near > 0.0
+            && self.near.is_finite()
+            && self.far > self.near
+            && self.far.is_finite())
+        {
             return Some(format!(
                 "clip planes near = {}, far = {}; they need 0 < near < far, both finite",
                 self.near, self.far
@@ -170,7 +198,11 @@ impl Default for Light {
     /// Light from above and slightly in front for a z-up world (Rapier's and MuJoCo's), strong
     /// enough that the faces of a box differ in shade: colour 0.7, ambient 0.3.
     fn default() -> Self {
-        Light { direction: Vec3::new(0.3, -0.5, 1.0), color: [0.7, 0.7, 0.7], ambient: 0.3 }
+        Light {
+            direction: Vec3::new(0.3, -0.5, 1.0),
+            color: [0.7, 0.7, 0.7],
+            ambient: 0.3,
+        }
     }
 }
 
@@ -178,7 +210,10 @@ impl Light {
     /// Why this light cannot be used, if it cannot.
     pub(crate) fn problem(&self) -> Option<String> {
         if !self.direction.is_finite() || self.direction.length_squared() < 1e-12 {
-            return Some(format!("direction {} must be finite and non-zero", self.direction));
+            return Some(format!(
+                "direction {} must be finite and non-zero",
+                self.direction
+            ));
         }
         if !self.color.iter().all(|c| c.is_finite()) || !self.ambient.is_finite() {
             return Some("color and ambient must be finite".into());
@@ -201,7 +236,11 @@ pub struct Scene {
 impl Scene {
     /// An empty scene seen from `camera`, with the default light.
     pub fn new(camera: Camera) -> Scene {
-        Scene { instances: Vec::new(), camera, light: Light::default() }
+        Scene {
+            instances: Vec::new(),
+            camera,
+            light: Light::default(),
+        }
     }
 }
 
@@ -256,10 +295,31 @@ mod tests {
     fn bad_cameras_and_lights_are_explained() {
         let camera = Camera::look_at(Vec3::ZERO, Vec3::NEG_Z, Vec3::Y);
         assert!(camera.problem().is_none());
-        assert!(camera.with_fovy_deg(180.0).problem().unwrap().contains("fovy_deg"));
-        assert!(camera.with_clip(0.0, 1.0).problem().unwrap().contains("near"));
-        assert!(camera.with_clip(1.0, 0.5).problem().unwrap().contains("near"));
-        let light = Light { direction: Vec3::ZERO, ..Light::default() };
+        assert!(
+            camera
+                .with_fovy_deg(180.0)
+                .problem()
+                .unwrap()
+                .contains("fovy_deg")
+        );
+        assert!(
+            camera
+                .with_clip(0.0, 1.0)
+                .problem()
+                .unwrap()
+                .contains("near")
+        );
+        assert!(
+            camera
+                .with_clip(1.0, 0.5)
+                .problem()
+                .unwrap()
+                .contains("near")
+        );
+        let light = Light {
+            direction: Vec3::ZERO,
+            ..Light::default()
+        };
         assert!(light.problem().unwrap().contains("direction"));
         assert!(Light::default().problem().is_none());
     }

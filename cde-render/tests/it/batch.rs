@@ -14,35 +14,70 @@ fn random_scene(fixture: &Fixture, rng: &mut ChaCha8Rng) -> Scene {
     let count = rng.random_range(8..24);
     let instances = (0..count)
         .map(|index| {
-            let mut scale = Vec3::new(rng.random_range(0.2..1.0), rng.random_range(0.2..1.0), rng.random_range(0.2..1.0));
+            let mut scale = Vec3::new(
+                rng.random_range(0.2..1.0),
+                rng.random_range(0.2..1.0),
+                rng.random_range(0.2..1.0),
+            );
             if rng.random_bool(0.15) {
                 scale.x = -scale.x;
             }
-            let rotation = Quat::from_euler(glam::EulerRot::XYZ, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
-            let position = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let rotation = Quat::from_euler(
+                glam::EulerRot::XYZ,
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            );
+            let position = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
             Instance {
                 mesh: meshes[rng.random_range(0..meshes.len())],
                 world_from_local: Mat4::from_scale_rotation_translation(scale, rotation, position),
-                material: Material { color: [rng.random(), rng.random(), rng.random()], specular: rng.random_range(0.0..0.8) },
+                material: Material {
+                    color: [rng.random(), rng.random(), rng.random()],
+                    specular: rng.random_range(0.0..0.8),
+                },
                 object_id: index as u16 + 1,
             }
         })
         .collect();
-    let direction = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
+    let direction = Vec3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    )
+    .normalize();
     let eye = direction * rng.random_range(1.5..4.0);
-    let up = if direction.z.abs() > 0.9 { Vec3::X } else { Vec3::Z };
+    let up = if direction.z.abs() > 0.9 {
+        Vec3::X
+    } else {
+        Vec3::Z
+    };
     let camera = Camera::look_at(eye, Vec3::ZERO, up).with_fovy_deg(rng.random_range(35.0..80.0));
     let light = Light {
-        direction: Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(0.2..1.0)),
+        direction: Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(0.2..1.0),
+        ),
         color: [rng.random_range(0.4..0.8); 3],
         ambient: rng.random_range(0.1..0.4),
     };
-    Scene { instances, camera, light }
+    Scene {
+        instances,
+        camera,
+        light,
+    }
 }
 
 fn random_scenes(fixture: &Fixture, count: usize, seed: u64) -> Vec<Scene> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..count).map(|_| random_scene(fixture, &mut rng)).collect()
+    (0..count)
+        .map(|_| random_scene(fixture, &mut rng))
+        .collect()
 }
 
 #[test]
@@ -59,9 +94,18 @@ fn a_batch_of_64_equals_64_single_renders_byte_for_byte() {
             ids.dedup();
             ids.len()
         };
-        assert!(distinct_ids >= 3, "scene {index} shows too little to be a meaningful comparison");
-        assert!(single.rgb.as_bytes() == batched.rgb.as_bytes(), "scene {index}: batched RGB differs from the single render");
-        assert!(single.ids == batched.ids, "scene {index}: batched ids differ from the single render");
+        assert!(
+            distinct_ids >= 3,
+            "scene {index} shows too little to be a meaningful comparison"
+        );
+        assert!(
+            single.rgb.as_bytes() == batched.rgb.as_bytes(),
+            "scene {index}: batched RGB differs from the single render"
+        );
+        assert!(
+            single.ids == batched.ids,
+            "scene {index}: batched ids differ from the single render"
+        );
     }
     // A batch holds different scenes, not one repeated.
     assert_ne!(batch[0].rgb.as_bytes(), batch[1].rgb.as_bytes());
@@ -95,7 +139,14 @@ fn threads_sharing_one_renderer_get_the_same_frames() {
     let expected = fixture.renderer.render_batch(&scenes).unwrap();
     std::thread::scope(|scope| {
         let workers: Vec<_> = (0..4)
-            .map(|_| scope.spawn(|| scenes.iter().map(|scene| fixture.renderer.render(scene).unwrap()).collect::<Vec<_>>()))
+            .map(|_| {
+                scope.spawn(|| {
+                    scenes
+                        .iter()
+                        .map(|scene| fixture.renderer.render(scene).unwrap())
+                        .collect::<Vec<_>>()
+                })
+            })
             .collect();
         for worker in workers {
             assert!(worker.join().unwrap() == expected);

@@ -22,13 +22,25 @@ fn separate_objects_get_exactly_their_own_pixels() {
     let left_mask = alone_left.mask_of(&[11]);
     let right_mask = alone_right.mask_of(&[12]);
     assert!(left_mask.count() > 50 && right_mask.count() > 50);
-    assert_eq!(left_mask.intersection(&right_mask).count(), 0, "the test objects must not overlap");
+    assert_eq!(
+        left_mask.intersection(&right_mask).count(),
+        0,
+        "the test objects must not overlap"
+    );
     assert_eq!(both.mask_of(&[11]), left_mask);
     assert_eq!(both.mask_of(&[12]), right_mask);
     // Everything else is background, and no other id value appears.
     let background = both.mask_of(&[0]);
-    assert_eq!(background.intersection(&left_mask.union(&right_mask)).count(), 0);
-    assert_eq!(background.count() + left_mask.count() + right_mask.count(), 84 * 84);
+    assert_eq!(
+        background
+            .intersection(&left_mask.union(&right_mask))
+            .count(),
+        0
+    );
+    assert_eq!(
+        background.count() + left_mask.count() + right_mask.count(),
+        84 * 84
+    );
     assert!(both.ids.iter().all(|&id| matches!(id, 0 | 11 | 12)));
     // Each object's colour is what it was alone: the other object changes nothing.
     for (index, &id) in both.ids.iter().enumerate() {
@@ -37,7 +49,11 @@ fn separate_objects_get_exactly_their_own_pixels() {
             12 => &alone_right.rgb.as_bytes()[index * 3..][..3],
             _ => continue,
         };
-        assert_eq!(&both.rgb.as_bytes()[index * 3..][..3], expected, "pixel {index}");
+        assert_eq!(
+            &both.rgb.as_bytes()[index * 3..][..3],
+            expected,
+            "pixel {index}"
+        );
     }
 }
 
@@ -51,22 +67,46 @@ fn the_nearer_object_wins_the_overlap_in_any_draw_order() {
     let far_alone = render(vec![far]).mask_of(&[21]);
     let near_alone = render(vec![near]).mask_of(&[22]);
     let overlap = far_alone.intersection(&near_alone);
-    assert!(overlap.count() > 20, "the test objects must overlap on screen");
+    assert!(
+        overlap.count() > 20,
+        "the test objects must overlap on screen"
+    );
     for order in [vec![far, near], vec![near, far]] {
         let both = render(order);
-        assert_eq!(both.mask_of(&[22]), near_alone, "the near sphere shows whole");
+        assert_eq!(
+            both.mask_of(&[22]),
+            near_alone,
+            "the near sphere shows whole"
+        );
         let far_visible = both.mask_of(&[21]);
-        assert_eq!(far_visible.intersection(&overlap).count(), 0, "the far box is hidden where they overlap");
-        assert_eq!(far_visible.union(&overlap), far_alone, "and shows everywhere else");
+        assert_eq!(
+            far_visible.intersection(&overlap).count(),
+            0,
+            "the far box is hidden where they overlap"
+        );
+        assert_eq!(
+            far_visible.union(&overlap),
+            far_alone,
+            "and shows everywhere else"
+        );
     }
 }
 
 #[test]
 fn an_empty_scene_is_all_background() {
     let fixture = fixture();
-    let frame = fixture.renderer.render(&scene(front_camera(3.0), vec![])).unwrap();
+    let frame = fixture
+        .renderer
+        .render(&scene(front_camera(3.0), vec![]))
+        .unwrap();
     assert!(frame.ids.iter().all(|&id| id == 0));
     // The background colour everywhere.
     let first = frame.rgb.pixel(0, 0).to_vec();
-    assert!(frame.rgb.as_bytes().chunks(3).all(|pixel| pixel == first.as_slice()));
+    assert!(
+        frame
+            .rgb
+            .as_bytes()
+            .chunks(3)
+            .all(|pixel| pixel == first.as_slice())
+    );
 }

@@ -29,20 +29,49 @@ pub struct Fixture {
 
 impl Fixture {
     fn build(builder: RendererBuilder) -> Fixture {
-        let renderer = builder.build().unwrap_or_else(|error| panic!("cannot build the renderer: {error}"));
+        let renderer = builder
+            .build()
+            .unwrap_or_else(|error| panic!("cannot build the renderer: {error}"));
         let upload = |desc: MeshDesc| renderer.upload_mesh(&desc).expect("test meshes are valid");
-        let unit_cube = upload(MeshDesc::Cuboid { half_extents: Vec3::splat(0.5) });
-        let sphere = upload(MeshDesc::Sphere { radius: 0.5 });
-        let capsule = upload(MeshDesc::Capsule { half_height: 0.3, radius: 0.2 });
-        let cylinder = upload(MeshDesc::Cylinder { half_height: 0.4, radius: 0.3 });
-        let hull = upload(MeshDesc::ConvexHull {
-            points: vec![Vec3::new(0.5, 0.0, 0.0), Vec3::new(-0.3, 0.4, 0.1), Vec3::new(-0.3, -0.4, 0.1), Vec3::new(0.0, 0.0, 0.6), Vec3::new(0.0, 0.1, -0.4)],
+        let unit_cube = upload(MeshDesc::Cuboid {
+            half_extents: Vec3::splat(0.5),
         });
-        Fixture { renderer, unit_cube, sphere, capsule, cylinder, hull }
+        let sphere = upload(MeshDesc::Sphere { radius: 0.5 });
+        let capsule = upload(MeshDesc::Capsule {
+            half_height: 0.3,
+            radius: 0.2,
+        });
+        let cylinder = upload(MeshDesc::Cylinder {
+            half_height: 0.4,
+            radius: 0.3,
+        });
+        let hull = upload(MeshDesc::ConvexHull {
+            points: vec![
+                Vec3::new(0.5, 0.0, 0.0),
+                Vec3::new(-0.3, 0.4, 0.1),
+                Vec3::new(-0.3, -0.4, 0.1),
+                Vec3::new(0.0, 0.0, 0.6),
+                Vec3::new(0.0, 0.1, -0.4),
+            ],
+        });
+        Fixture {
+            renderer,
+            unit_cube,
+            sphere,
+            capsule,
+            cylinder,
+            hull,
+        }
     }
 
     pub fn meshes(&self) -> [MeshId; 5] {
-        [self.unit_cube, self.sphere, self.capsule, self.cylinder, self.hull]
+        [
+            self.unit_cube,
+            self.sphere,
+            self.capsule,
+            self.cylinder,
+            self.hull,
+        ]
     }
 }
 
@@ -55,7 +84,14 @@ pub fn fixture() -> &'static Fixture {
 /// The shared 84x84 renderer with 2x supersampling.
 pub fn supersampled_fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
-    FIXTURE.get_or_init(|| Fixture::build(RendererBuilder::new().size(SIZE, SIZE).max_batch(8).supersample(2)))
+    FIXTURE.get_or_init(|| {
+        Fixture::build(
+            RendererBuilder::new()
+                .size(SIZE, SIZE)
+                .max_batch(8)
+                .supersample(2),
+        )
+    })
 }
 
 /// A camera on +Z looking at the origin, image up = world +Y.
@@ -64,7 +100,10 @@ pub fn front_camera(distance: f32) -> Camera {
 }
 
 pub fn scene(camera: Camera, instances: Vec<Instance>) -> Scene {
-    Scene { instances, ..Scene::new(camera) }
+    Scene {
+        instances,
+        ..Scene::new(camera)
+    }
 }
 
 pub fn instance(mesh: MeshId, world_from_local: Mat4, color: [f32; 3], object_id: u16) -> Instance {

@@ -6,7 +6,10 @@ use crate::{SIZE, bounds, fixture, front_camera, instance, scene};
 
 /// Pixel-centre rule: column x is covered when x + 0.5 lies in [left, right) (likewise rows).
 fn covered_range(low: f32, high: f32) -> (u32, u32) {
-    ((low - 0.5).ceil() as u32, ((high - 0.5).ceil() - 1.0) as u32)
+    (
+        (low - 0.5).ceil() as u32,
+        ((high - 0.5).ceil() - 1.0) as u32,
+    )
 }
 
 /// Pinhole projection worked out by hand for a camera at (0, 0, camera_z) looking down -Z with
@@ -34,17 +37,37 @@ fn a_unit_box_covers_the_analytic_pixel_rectangle() {
         (Vec3::new(0.0, 0.0, 0.0), 5.0, 30.0),
     ] {
         let camera = front_camera(camera_z).with_fovy_deg(fovy_deg);
-        let boxed = scene(camera, vec![instance(fixture.unit_cube, Mat4::from_translation(center), [0.8, 0.3, 0.2], 9)]);
+        let boxed = scene(
+            camera,
+            vec![instance(
+                fixture.unit_cube,
+                Mat4::from_translation(center),
+                [0.8, 0.3, 0.2],
+                9,
+            )],
+        );
         let frame = fixture.renderer.render(&boxed).unwrap();
         let mask = frame.mask_of(&[9]);
         let (x0, y0, x1, y1) = bounds(&mask).expect("the box is in view");
         let expected = expected_front_face(center, camera_z, fovy_deg);
         let (ex0, ey0, ex1, ey1) = expected;
-        for (got, want, what) in [(x0, ex0, "left"), (y0, ey0, "top"), (x1, ex1, "right"), (y1, ey1, "bottom")] {
-            assert!(got.abs_diff(want) <= 1, "box at {center}: {what} edge at pixel {got}, analytic {want}");
+        for (got, want, what) in [
+            (x0, ex0, "left"),
+            (y0, ey0, "top"),
+            (x1, ex1, "right"),
+            (y1, ey1, "bottom"),
+        ] {
+            assert!(
+                got.abs_diff(want) <= 1,
+                "box at {center}: {what} edge at pixel {got}, analytic {want}"
+            );
         }
         // A filled rectangle: every pixel inside the bounds belongs to the box.
-        assert_eq!(mask.count(), (x1 - x0 + 1) * (y1 - y0 + 1), "box at {center}: holes or ragged edges");
+        assert_eq!(
+            mask.count(),
+            (x1 - x0 + 1) * (y1 - y0 + 1),
+            "box at {center}: holes or ragged edges"
+        );
     }
 }
 
@@ -53,8 +76,24 @@ fn the_library_projection_agrees_with_the_rendered_corner() {
     let fixture = fixture();
     let camera = front_camera(3.0);
     let center = Vec3::new(0.3, -0.2, 0.0);
-    let frame = fixture.renderer.render(&scene(camera, vec![instance(fixture.unit_cube, Mat4::from_translation(center), [0.5; 3], 4)])).unwrap();
+    let frame = fixture
+        .renderer
+        .render(&scene(
+            camera,
+            vec![instance(
+                fixture.unit_cube,
+                Mat4::from_translation(center),
+                [0.5; 3],
+                4,
+            )],
+        ))
+        .unwrap();
     let (x0, y0, _, _) = bounds(&frame.mask_of(&[4])).unwrap();
-    let corner = camera.project(center + Vec3::new(-0.5, 0.5, 0.5), SIZE, SIZE).unwrap();
-    assert!((corner.x - x0 as f32).abs() <= 1.0 && (corner.y - y0 as f32).abs() <= 1.0, "{corner} vs ({x0}, {y0})");
+    let corner = camera
+        .project(center + Vec3::new(-0.5, 0.5, 0.5), SIZE, SIZE)
+        .unwrap();
+    assert!(
+        (corner.x - x0 as f32).abs() <= 1.0 && (corner.y - y0 as f32).abs() <= 1.0,
+        "{corner} vs ({x0}, {y0})"
+    );
 }
