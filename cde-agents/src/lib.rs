@@ -1,1 +1,69 @@
-//! cde-agents
+//! The learning side of CDE-rs: DrQ-v2, Concept-Driven Exploration and every baseline and
+//! ablation of the paper, on Burn 0.22, with one code path for the CPU (`flex`) and the GPU
+//! (`wgpu`, a run-time [`DeviceChoice`]).
+//!
+//! [`Agent`] is DrQ-v2 (facebookresearch/drqv2: encoder, actor, double-Q critic, EMA target,
+//! truncated-normal exploration with a schedule, n-step targets from the replay, three Adams). The
+//! [`Method`] in its [`AgentConfig`] adds the rest: RGBM's mask channels, CDE's concept head (c+
+//! and c- per concept, gated by the mask's visibility p, feeding actor and critic) with its mask
+//! decoder and L = α·L_critic + β·L_recons, and the intrinsic rewards. Those rewards all go through
+//! one extension point, the [`Exploration`] trait: CDE's reconstruction reward
+//! ([`ReconstructionReward`]), [`Drnd`] and the pixel-count [`PixelReward`] are implemented with
+//! it, and `examples/rnd.rs` adds plain RND from outside the crate. Checkpoints ([`Agent::save`],
+//! [`Agent::load`]) hold networks, optimizer states, counters and random streams.
+//!
+//! This crate never samples replay batches, steps environments or writes logs: `cde-core` owns
+//! the replay buffer (its `Batch` arrives shifted and with the n-step return), `xtask` the loop.
+//!
+//! ```no_run
+//! use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+//! # fn sample() -> cde_core::Batch { unimplemented!() }
+//!
+//! let mut agent = Agent::new(AgentConfig::for_method(Method::Cde), &DeviceChoice::Flex.device()?, 1)?;
+//! for step in 2000..2010 {
+//!     if agent.should_update(step) {
+//!         let batch = sample(); // ReplayBuffer::sample(256, true, &mut rng)
+//!         let metrics = agent.update(&batch, step)?;
+//!         println!("{:?}", metrics.get("critic_loss"));
+//!     }
+//! }
+//! agent.save("run/checkpoint")?;
+//! # Ok::<(), cde_agents::Error>(())
+//! ```
+
+mod adam;
+mod agent;
+mod cde;
+mod config;
+mod device;
+mod drqv2;
+mod error;
+mod exploration;
+mod init;
+mod metrics;
+mod params;
+mod record;
+mod rng;
+
+/// The Burn this crate is built on, for exploration methods written outside it.
+pub use burn;
+
+pub use adam::{Adam, AdamConfig};
+pub use agent::{Agent, MANIFEST_FILE, TENSORS_FILE};
+pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, gate_from_counts, gate_from_logits, mix};
+pub use config::{
+    AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource, Method,
+    PixelRewardConfig, RewardFrame,
+};
+pub use device::DeviceChoice;
+pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, normal_log_prob_and_entropy, sample_action, td_target};
+pub use error::{Error, Result};
+pub use exploration::{
+    Drnd, Exploration, ExplorationInput, ExplorationOutput, PixelReward, ReconstructionLoss, ReconstructionReward,
+    drnd_bonus,
+};
+pub use init::orthogonal;
+pub use metrics::{Metrics, names};
+pub use params::{HostTensor, soft_update};
+pub use record::StateRecord;
+pub use rng::RngState;

@@ -1,0 +1,217 @@
+//! Adam exactly as `torch.optim.Adam` computes it (no weight decay, no AMSGrad), with its state
+//! keyed by parameter path so that it survives a checkpoint round trip bit for bit.
+//!
+//! Burn's own `ModuleOptimizer` keys its state by `ParamId`, which is fresh on every
+//! construction, and restores records on `Device::default()`; neither fits a checkpoint that is
+//! rebuilt from a config and may move between flex and wgpu. The arithmetic here is PyTorch's:
+//!
+//! ```text
+//! m = b1 m + (1 - b1) g          v = b2 v + (1 - b2) g^2          t += 1
+//! p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)
+//! ```
+
+use std::collections::BTreeMap;
+
+use burn::module::{Module, ModuleMapper, Param};
+use burn::optim::GradientsParams;
+use burn::tensor::Tensor;
+
+use crate::params::HostTensor;
+
+/// Hyperparameters of [`Adam`]; PyTorch's defaults except the learning rate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f64,
+    /// Decay of the first moment (0.9).
+    pub beta1: f64,
+    /// Decay of the second moment (0.999).
+    pub beta2: f64,
+    /// Added to the denominator (PyTorch 1e-8).
+    pub eps: f64,
+}
+
+impl AdamConfig {
+    /// PyTorch's defaults with learning rate `lr` and epsilon `eps`.
+    pub fn new(lr: f64, eps: f64) -> AdamConfig {
+        AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Moments {
+    step: u64,
+    /// First moment, flattened.
+    m: Tensor<1>,
+    /// Second moment, flattened.
+    v: Tensor<1>,
+}
+
+/// One Adam optimizer; it may drive several modules, each under its own prefix.
+#[derive(Clone, Debug)]
+pub struct Adam {
+    config: AdamConfig,
+    moments: BTreeMap<String, Moments>,
+}
+
+impl Adam {
+    /// A fresh optimizer with zero moments.
+    pub fn new(config: AdamConfig) -> Adam {
+        Adam { config, moments: BTreeMap::new() }
+    }
+
+    /// Its hyperparameters.
+    pub fn config(&self) -> AdamConfig {
+        self.config
+    }
+
+    /// Applies one step to every parameter of `module` that has a gradient in `grads` (removing
+    /// it), and returns the updated module. Parameters without a gradient are left as they are.
+    pub fn step<M: Module>(&mut self, prefix: &str, module: M, grads: &mut GradientsParams) -> M {
+        let mut mapper = StepMapper {
+            prefix,
+            path: Vec::new(),
+            config: self.config,
+            moments: &mut self.moments,
+            grads,
+        };
+        module.map(&mut mapper)
+    }
+
+    /// The state as host tensors (`<path>.m`, `<path>.v`) and step counts (`<path>`).
+    pub(crate) fn export(&self) -> (BTreeMap<String, HostTensor>, BTreeMap<String, u64>) {
+        let mut tensors = BTreeMap::new();
+        let mut steps = BTreeMap::new();
+        for (path, moments) in &self.moments {
+            tensors.insert(format!("{path}.m"), HostTensor::from_tensor(moments.m.clone()));
+            tensors.insert(format!("{path}.v"), HostTensor::from_tensor(moments.v.clone()));
+            steps.insert(path.clone(), moments.step);
+        }
+        (tensors, steps)
+    }
+
+    /// Restores the state written by [`Adam::export`]; `device` is where the moments live (the
+    /// parameters' device without autodiff).
+    pub(crate) fn import(
+        &mut self,
+        tensors: &mut BTreeMap<String, HostTensor>,
+        steps: &BTreeMap<String, u64>,
+        device: &burn::tensor::Device,
+    ) -> std::result::Result<(), String> {
+        self.moments.clear();
+        for (path, step) in steps {
+            let mut take = |suffix: &str| {
+                let key = format!("{path}.{suffix}");
+                let tensor = tensors.remove(&key).ok_or_else(|| format!("has no optimizer tensor `{key}`"))?;
+                if tensor.dims.len() != 1 {
+                    return Err(format!("optimizer tensor `{key}` has shape {:?}, expected a flat one", tensor.dims));
+                }
+                Ok(tensor.to_tensor::<1>(device))
+            };
+            let m = take("m")?;
+            let v = take("v")?;
+            self.moments.insert(path.clone(), Moments { step: *step, m, v });
+        }
+        Ok(())
+    }
+
+    /// Number of Adam steps taken for the parameter at `path` (`prefix/param.path`).
+    pub fn step_count(&self, path: &str) -> Option<u64> {
+        self.moments.get(path).map(|m| m.step)
+    }
+}
+
+struct StepMapper<'a> {
+    prefix: &'a str,
+    path: Vec<String>,
+    config: AdamConfig,
+    moments: &'a mut BTreeMap<String, Moments>,
+    grads: &'a mut GradientsParams,
+}
+
+impl ModuleMapper for StepMapper<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_owned());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(grad) = self.grads.remove::<D>(id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let key = format!("{}/{}", self.prefix, self.path.join("."));
+        let is_autodiff = tensor.is_autodiff();
+        let require_grad = tensor.is_require_grad();
+        let value = tensor.inner();
+        let dims = value.dims();
+        let n = value.shape().num_elements();
+        let grad = grad.inner().reshape([n]);
+        let AdamConfig { lr, beta1, beta2, eps } = self.config;
+        let moments = self.moments.entry(key).or_insert_with(|| Moments {
+            step: 0,
+            m: Tensor::zeros([n], &grad.device()),
+            v: Tensor::zeros([n], &grad.device()),
+        });
+        moments.step += 1;
+        moments.m = moments.m.clone().mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
+        moments.v = moments.v.clone().mul_scalar(beta2).add(grad.square().mul_scalar(1.0 - beta2));
+        let t = moments.step as i32;
+        let bias_correction1 = 1.0 - beta1.powi(t);
+        let bias_correction2 = 1.0 - beta2.powi(t);
+        let denom = moments.v.clone().sqrt().div_scalar(bias_correction2.sqrt()).add_scalar(eps);
+        let update = moments.m.clone().div(denom).mul_scalar(lr / bias_correction1);
+        let mut updated = value.reshape([n]).sub(update).reshape(dims);
+        if is_autodiff {
+            updated = Tensor::from_inner(updated);
+            if require_grad {
+                updated = updated.require_grad();
+            }
+        }
+        Param::from_mapped_value(id, updated, mapper)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    #[derive(Module, Debug)]
+    struct Scalar {
+        w: Param<Tensor<1>>,
+    }
+
+    /// Two Adam steps on f(w) = sum(w^2 / 2) (gradient w) against PyTorch's formulas by hand.
+    #[test]
+    fn matches_pytorch_by_hand() {
+        let device = Device::flex().autodiff();
+        let mut module = Scalar { w: Param::from_data(TensorData::new(vec![1.0f32, -2.0], [2]), &device) };
+        let config = AdamConfig { lr: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8 };
+        let mut adam = Adam::new(config);
+        let mut w = [1.0f64, -2.0];
+        let (mut m, mut v) = ([0.0f64; 2], [0.0f64; 2]);
+        for t in 1..=2 {
+            let loss = module.w.val().square().sum().div_scalar(2.0);
+            let mut grads = loss.backward();
+            let mut params = GradientsParams::from_module(&mut grads, &module);
+            module = adam.step("scalar", module, &mut params);
+            for i in 0..2 {
+                let g = w[i];
+                m[i] = 0.9 * m[i] + 0.1 * g;
+                v[i] = 0.999 * v[i] + 0.001 * g * g;
+                let step = 0.1 / (1.0 - 0.9f64.powi(t));
+                w[i] -= step * m[i] / (v[i].sqrt() / (1.0 - 0.999f64.powi(t)).sqrt() + 1e-8);
+            }
+            let got: Vec<f32> = module.w.val().into_data().try_to_vec().unwrap();
+            for i in 0..2 {
+                assert!((f64::from(got[i]) - w[i]).abs() < 1e-6, "step {t}: {got:?} vs {w:?}");
+            }
+        }
+        assert_eq!(adam.step_count("scalar/w"), Some(2));
+        assert!(module.w.val().is_require_grad());
+    }
+}

@@ -1,0 +1,914 @@
+//! The agent: DrQ-v2 (`act`, `update_critic`, `update_actor`, `update`) with the CDE concept model
+//! and the exploration methods plugged in where the paper puts them, plus checkpoints.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor, TensorData};
+use cde_core::{Batch, Mask, Schedule};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{Adam, AdamConfig};
+use crate::cde::{self, ConceptEmbeddings, ConceptHead, ConceptHeadConfig, MaskDecoder, MaskDecoderConfig};
+use crate::config::{AgentConfig, ConceptInput, GateSource, encoder_sizes};
+use crate::drqv2::{self, Actor, Critic, Encoder, EncoderConfig, Features, HeadConfig};
+use crate::error::{Error, Result};
+use crate::exploration::{
+    Drnd, Exploration, ExplorationInput, PixelReward, ReconstructionLoss, ReconstructionReward,
+};
+use crate::init::LayerInit;
+use crate::metrics::{Metrics, names};
+use crate::params::{non_finite, soft_update};
+use crate::record::StateRecord;
+use crate::rng::{RngState, stream, streams};
+
+/// Version of the checkpoint layout written by [`Agent::save`].
+const CHECKPOINT_FORMAT: u32 = 1;
+/// The checkpoint's manifest: config, counters, and the tensor file's checksum.
+pub const MANIFEST_FILE: &str = "agent.json";
+/// The checkpoint's tensors: networks, optimizer moments, exploration state.
+pub const TENSORS_FILE: &str = "agent.tensors";
+
+/// The concept head and mask decoder of the CDE variants.
+#[derive(Clone, Debug)]
+struct ConceptModel {
+    head: ConceptHead,
+    decoder: MaskDecoder,
+}
+
+/// Where the gate p comes from in one forward pass.
+enum Gate<'a> {
+    /// Given masks of the newest frame `[N, C, H, W]` (0/1 bytes).
+    Given(&'a [u8]),
+    /// The decoder's own prediction.
+    Predicted,
+}
+
+/// A DrQ-v2 agent, with the CDE concept head, the RGBM input and the exploration methods its
+/// [`crate::Method`] names. One code path for every device.
+///
+/// ```no_run
+/// use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+///
+/// let config = AgentConfig::for_method(Method::Cde);
+/// let mut agent = Agent::new(config, &DeviceChoice::Flex.device()?, 7)?;
+/// let frames = vec![0u8; 9 * 84 * 84]; // [3K, H, W], oldest frame first
+/// let masks = vec![0u8; 3 * 84 * 84]; // [K, C, H, W], needed while training (gate_source = given)
+/// let action = agent.act(&frames, Some(&masks), 0, false)?;
+/// assert_eq!(action.len(), 4);
+/// // Deployment: p from the predicted mask, no mask source.
+/// let action = agent.act(&frames, None, 0, true)?;
+/// # Ok::<(), cde_agents::Error>(())
+/// ```
+pub struct Agent {
+    config: AgentConfig,
+    schedule: Schedule,
+    seed: u64,
+    /// Where inference and the target critic run (no autodiff).
+    device: Device,
+    /// The same device with autodiff, where the trained networks live.
+    train_device: Device,
+    encoder: Encoder,
+    concept: Option<ConceptModel>,
+    actor: Actor,
+    critic: Critic,
+    critic_target: Critic,
+    /// Encoder and concept head (DrQ-v2's `encoder_opt`).
+    encoder_opt: Adam,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    /// The mask decoder's own optimizer.
+    decoder_opt: Adam,
+    explorations: Vec<Box<dyn Exploration>>,
+    rng: ChaCha8Rng,
+    num_updates: u64,
+}
+
+impl std::fmt::Debug for Agent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Agent")
+            .field("method", &self.config.method)
+            .field("device", &self.device)
+            .field("explorations", &self.exploration_names())
+            .field("num_updates", &self.num_updates)
+            .finish()
+    }
+}
+
+fn upload<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
+
+fn to_f32(bytes: &[u8]) -> Vec<f32> {
+    bytes.iter().map(|&b| f32::from(b)).collect()
+}
+
+/// Pixel counts of every `(sample, concept)` plane of `[N, C, H, W]` masks.
+fn plane_counts(masks: &[u8], plane: usize) -> Vec<u32> {
+    masks.chunks(plane).map(|p| p.iter().filter(|&&m| m != 0).count() as u32).collect()
+}
+
+/// The masks of the newest frame of `[N, K, C, H, W]` masks: `[N, C, H, W]`.
+fn newest_frame_masks(masks: &[u8], count: usize, frame_stack: usize, per_frame: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(count * per_frame);
+    for sample in masks.chunks_exact(frame_stack * per_frame).take(count) {
+        out.extend_from_slice(&sample[(frame_stack - 1) * per_frame..]);
+    }
+    out
+}
+
+impl Agent {
+    /// Builds the agent `config` describes on `device` (flex or wgpu; autodiff is added where it
+    /// trains), with every network drawn from `seed`.
+    ///
+    /// # Errors
+    /// An invalid config (the error names the field).
+    pub fn new(config: AgentConfig, device: &Device, seed: u64) -> Result<Agent> {
+        Agent::with_explorations(config, device, seed, Vec::new())
+    }
+
+    /// [`Agent::new`] plus exploration methods defined outside this crate, run after the
+    /// method's own ones (see `examples/rnd.rs`).
+    ///
+    /// # Errors
+    /// An invalid config, or two exploration methods with the same name.
+    pub fn with_explorations(
+        config: AgentConfig,
+        device: &Device,
+        seed: u64,
+        extra: Vec<Box<dyn Exploration>>,
+    ) -> Result<Agent> {
+        config.validate()?;
+        let schedule = config.schedule()?;
+        let device = device.clone().without_autodiff();
+        let train_device = device.clone().autodiff();
+        let components = config.method.components();
+        let sizes = encoder_sizes(config.image_size).expect("validated image size");
+        let repr_dim = config.repr_dim();
+
+        let mut init_rng = stream(seed, streams::INIT);
+        let mut init = LayerInit { rng: &mut init_rng, device: &train_device };
+        let encoder =
+            EncoderConfig { input_channels: config.input_channels(), num_filters: config.num_filters }.init(&mut init);
+        let concept = components.positive_embedding.then(|| {
+            let head = ConceptHeadConfig {
+                repr_dim,
+                num_concepts: config.num_concepts,
+                embedding_dim: config.cde.embedding_dim,
+                negative_embedding: components.negative_embedding,
+                kind: config.cde.head,
+                trunk_dim: config.feature_dim,
+            }
+            .init(&mut init);
+            let decoder = MaskDecoderConfig {
+                embedding_dim: config.cde.embedding_dim,
+                num_filters: config.num_filters,
+                encoder_sizes: sizes,
+            }
+            .init(&mut init);
+            ConceptModel { head, decoder }
+        });
+        let (trunk_dim, concept_dim) = match (components.positive_embedding, config.cde.input) {
+            (false, _) => (Some(config.feature_dim), 0),
+            (true, ConceptInput::Concept) => (None, config.concept_dim()),
+            (true, ConceptInput::TrunkAndConcept) => (Some(config.feature_dim), config.concept_dim()),
+        };
+        let heads = HeadConfig {
+            repr_dim,
+            trunk_dim,
+            concept_dim,
+            hidden_dim: config.hidden_dim,
+            action_dim: config.action_dim,
+        };
+        let actor = heads.init_actor(&mut init);
+        let critic = heads.init_critic(&mut init);
+        // DrQ-v2: `critic_target.load_state_dict(critic.state_dict())`.
+        let critic_target = critic.valid().fork(&device);
+
+        let adam = AdamConfig::new(config.lr, config.adam_eps);
+        let mut explorations: Vec<Box<dyn Exploration>> = Vec::new();
+        if components.reconstruction_reward {
+            explorations.push(Box::new(ReconstructionReward::new(config.cde.gamma, config.cde.reward_frame)));
+        }
+        if components.pixel_reward {
+            explorations.push(Box::new(PixelReward::new(config.pixel_reward.coef, config.pixel_reward.frame)));
+        }
+        if components.drnd {
+            let rng = stream(seed, streams::EXPLORATION + explorations.len() as u64);
+            explorations.push(Box::new(Drnd::new(
+                &config.drnd,
+                config.input_channels(),
+                config.channels_per_frame(),
+                config.image_size,
+                &device,
+                rng,
+            )?));
+        }
+        explorations.extend(extra);
+        for (i, e) in explorations.iter().enumerate() {
+            if explorations[..i].iter().any(|other| other.name() == e.name()) {
+                return Err(Error::Exploration {
+                    name: e.name().to_owned(),
+                    message: "two exploration methods share this name; names key metrics and checkpoints".to_owned(),
+                });
+            }
+        }
+        tracing::debug!(
+            method = %config.method,
+            explorations = ?explorations.iter().map(|e| e.describe()).collect::<Vec<_>>(),
+            "agent built"
+        );
+        Ok(Agent {
+            schedule,
+            seed,
+            encoder,
+            concept,
+            actor,
+            critic,
+            critic_target,
+            encoder_opt: Adam::new(adam),
+            actor_opt: Adam::new(adam),
+            critic_opt: Adam::new(adam),
+            decoder_opt: Adam::new(adam),
+            explorations,
+            rng: stream(seed, streams::NOISE),
+            num_updates: 0,
+            device,
+            train_device,
+            config,
+        })
+    }
+
+    /// The config the agent was built from.
+    pub fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+
+    /// The device the networks live on (without autodiff).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Gradient updates done so far.
+    pub fn num_updates(&self) -> u64 {
+        self.num_updates
+    }
+
+    /// DrQ-v2's `step % update_every_steps == 0`: whether the training loop should sample a batch
+    /// and call [`Agent::update`] at agent step `step` (once seeding is over).
+    pub fn should_update(&self, step: u64) -> bool {
+        step % self.config.update_every_steps == 0
+    }
+
+    /// Descriptions of the exploration methods, in the order they run.
+    pub fn exploration_names(&self) -> Vec<String> {
+        self.explorations.iter().map(|e| e.describe()).collect()
+    }
+
+    fn frame_pixels(&self) -> usize {
+        self.config.image_size * self.config.image_size
+    }
+
+    /// The encoder's input for `count` observations: RGB as f32, and for RGBM each frame's masks
+    /// after its RGB channels, scaled to 0/255 so `/255 - 0.5` treats them like pixels.
+    fn network_input(&self, frames: &[u8], masks: Option<&[u8]>, count: usize) -> Vec<f32> {
+        if !self.config.method.components().mask_input {
+            return to_f32(frames);
+        }
+        let masks = masks.expect("RGBM input needs masks (checked by the caller)");
+        let plane = self.frame_pixels();
+        let (k, c) = (self.config.frame_stack, self.config.num_concepts);
+        let mut out = Vec::with_capacity(count * k * (3 + c) * plane);
+        for n in 0..count {
+            for f in 0..k {
+                let rgb = &frames[(n * 3 * k + 3 * f) * plane..(n * 3 * k + 3 * f + 3) * plane];
+                out.extend(rgb.iter().map(|&b| f32::from(b)));
+                let m = &masks[(n * k + f) * c * plane..((n * k + f) * c + c) * plane];
+                out.extend(m.iter().map(|&b| if b != 0 { 255.0 } else { 0.0 }));
+            }
+        }
+        out
+    }
+
+    fn check_observations(&self, frames: &[u8], masks: Option<&[u8]>, count: usize) -> Result<()> {
+        let per_obs = 3 * self.config.frame_stack * self.frame_pixels();
+        if count == 0 || frames.len() != count * per_obs {
+            return Err(Error::shape(
+                "observation",
+                format!(
+                    "expected {count} x [3K={}, {s}, {s}] = {} bytes, got {}",
+                    3 * self.config.frame_stack,
+                    count * per_obs,
+                    frames.len(),
+                    s = self.config.image_size
+                ),
+            ));
+        }
+        if let Some(masks) = masks {
+            let per_masks = self.config.frame_stack * self.config.num_concepts * self.frame_pixels();
+            if masks.len() != count * per_masks {
+                return Err(Error::shape(
+                    "masks",
+                    format!(
+                        "expected {count} x [K={}, C={}, {s}, {s}] = {} bytes, got {}",
+                        self.config.frame_stack,
+                        self.config.num_concepts,
+                        count * per_masks,
+                        masks.len(),
+                        s = self.config.image_size
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn gate_source(&self, eval_mode: bool) -> GateSource {
+        if eval_mode { self.config.cde.gate_source_eval } else { self.config.cde.gate_source_train }
+    }
+
+    /// p as a `[N, C]` tensor on `device`, from given masks or from the decoder's logits.
+    fn gate(&self, gate: Gate<'_>, decoder: &MaskDecoder, embeddings: &ConceptEmbeddings, device: &Device) -> Tensor<2> {
+        let [count, concepts, _] = embeddings.c_plus.dims();
+        match gate {
+            Gate::Given(masks) => {
+                let p = cde::gate_from_counts(&plane_counts(masks, self.frame_pixels()), self.config.cde.eps);
+                upload(p, [count, concepts], device)
+            }
+            Gate::Predicted => {
+                let logits = decoder.forward(embeddings.c_plus.clone().detach().inner());
+                cde::gate_from_logits(logits, self.config.cde.mask_threshold, self.config.cde.eps).to_device(device)
+            }
+        }
+    }
+
+    /// The policy's features of `count` observations, without gradient.
+    fn infer_features(&self, obs: Tensor<4>, newest_masks: Option<&[u8]>, source: GateSource) -> Features {
+        let repr = self.encoder.valid().forward(obs);
+        let concept = self.concept.as_ref().map(|model| {
+            let embeddings = model.head.valid().forward(repr.clone());
+            let gate = match (source, newest_masks) {
+                (GateSource::Given, Some(masks)) => Gate::Given(masks),
+                _ => Gate::Predicted,
+            };
+            let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
+            cde::mix(&embeddings, p)
+        });
+        Features { repr, concept }
+    }
+
+    fn standard_normal(&mut self, count: usize) -> Vec<f32> {
+        (0..count).map(|_| self.rng.sample::<f32, _>(StandardNormal)).collect()
+    }
+
+    /// One action for one observation: `obs` is `[3K, H, W]` (oldest frame first), `masks` the
+    /// given masks `[K, C, H, W]` when the method needs them (RGBM always; CDE when the gate
+    /// source of this mode is `given`). DrQ-v2's `act`: the mean in `eval_mode`, else a sample
+    /// with the scheduled std, and uniform actions for the first `num_expl_steps` steps.
+    ///
+    /// # Errors
+    /// Wrong buffer sizes, or masks missing where the method needs them.
+    pub fn act(&mut self, obs: &[u8], masks: Option<&[u8]>, step: u64, eval_mode: bool) -> Result<Vec<f32>> {
+        self.act_batch(obs, masks, 1, step, eval_mode)
+    }
+
+    /// [`Agent::act`] for `count` observations at once (`[N, 3K, H, W]`, masks `[N, K, C, H, W]`);
+    /// returns `[N, A]` row-major.
+    ///
+    /// # Errors
+    /// As [`Agent::act`].
+    pub fn act_batch(
+        &mut self,
+        obs: &[u8],
+        masks: Option<&[u8]>,
+        count: usize,
+        step: u64,
+        eval_mode: bool,
+    ) -> Result<Vec<f32>> {
+        self.check_observations(obs, masks, count)?;
+        let components = self.config.method.components();
+        let source = self.gate_source(eval_mode);
+        if masks.is_none() {
+            if components.mask_input {
+                return Err(Error::MasksRequired {
+                    method: self.config.method.to_string(),
+                    why: "RGBM reads the masks as input channels",
+                    fix: "nothing: RGBM always needs a mask source",
+                });
+            }
+            if components.positive_embedding && source == GateSource::Given {
+                return Err(Error::MasksRequired {
+                    method: self.config.method.to_string(),
+                    why: "the gate p comes from the given masks",
+                    fix: if eval_mode { "cde.gate_source_eval = \"predicted\"" } else { "cde.gate_source_train = \"predicted\"" },
+                });
+            }
+        }
+        let action_dim = self.config.action_dim;
+        if !eval_mode && step < self.config.num_expl_steps {
+            return Ok((0..count * action_dim).map(|_| self.rng.random_range(-1.0f32..1.0)).collect());
+        }
+        let size = self.config.image_size;
+        let input = self.network_input(obs, masks, count);
+        let obs = upload(input, [count, self.config.input_channels(), size, size], &self.device);
+        let per_frame = self.config.num_concepts * self.frame_pixels();
+        let newest = masks.map(|m| newest_frame_masks(m, count, self.config.frame_stack, per_frame));
+        let features = self.infer_features(obs, newest.as_deref(), source);
+        let mu: Vec<f32> = self.actor.valid().forward(&features).into_data().try_to_vec().expect("f32 actions");
+        if eval_mode {
+            return Ok(mu);
+        }
+        let std = self.schedule.value(step) as f32;
+        let noise = self.standard_normal(mu.len());
+        let bound = drqv2::ACTION_BOUND as f32;
+        Ok(mu.iter().zip(noise).map(|(m, n)| (m + std * n).clamp(-bound, bound)).collect())
+    }
+
+    /// The decoder's mask probabilities for `count` observations `[N, 3K, H, W]`: `[N, C, H, W]`
+    /// (CDE variants), for evaluation overlays.
+    ///
+    /// # Errors
+    /// A method without a concept head, or wrong buffer sizes.
+    pub fn predicted_mask_probabilities(&self, obs: &[u8], count: usize) -> Result<Vec<f32>> {
+        let model = self.concept.as_ref().ok_or_else(|| Error::NoConceptHead { method: self.config.method.to_string() })?;
+        self.check_observations(obs, None, count)?;
+        let size = self.config.image_size;
+        let obs = upload(to_f32(obs), [count, self.config.input_channels(), size, size], &self.device);
+        let repr = self.encoder.valid().forward(obs);
+        let embeddings = model.head.valid().forward(repr);
+        let logits = model.decoder.valid().forward(embeddings.c_plus);
+        Ok(burn::tensor::activation::sigmoid(logits).into_data().try_to_vec().expect("f32 probabilities"))
+    }
+
+    /// The predicted masks (probability > `cde.mask_threshold`), one per concept per observation.
+    ///
+    /// # Errors
+    /// As [`Agent::predicted_mask_probabilities`].
+    pub fn predicted_masks(&self, obs: &[u8], count: usize) -> Result<Vec<Vec<Mask>>> {
+        let probabilities = self.predicted_mask_probabilities(obs, count)?;
+        let size = self.config.image_size;
+        let threshold = self.config.cde.mask_threshold as f32;
+        let plane = self.frame_pixels();
+        Ok(probabilities
+            .chunks(self.config.num_concepts * plane)
+            .map(|sample| {
+                sample
+                    .chunks(plane)
+                    .map(|p| Mask::from_fn(size as u32, size as u32, |x, y| p[y as usize * size + x as usize] > threshold))
+                    .collect()
+            })
+            .collect())
+    }
+
+    fn check_batch(&self, batch: &Batch) -> Result<()> {
+        let c = &self.config;
+        let mismatch = |what: &str, got: usize, want: usize, field: &str| {
+            Error::shape("batch", format!("{what} is {got} but the agent's `{field}` is {want}"))
+        };
+        if batch.batch_size == 0 {
+            return Err(Error::shape("batch", "is empty".to_owned()));
+        }
+        if batch.frame_stack != c.frame_stack {
+            return Err(mismatch("frame_stack", batch.frame_stack, c.frame_stack, "frame_stack"));
+        }
+        if batch.height != c.image_size || batch.width != c.image_size {
+            return Err(Error::shape(
+                "batch",
+                format!("frames are {}x{} but the agent's `image_size` is {}", batch.width, batch.height, c.image_size),
+            ));
+        }
+        if batch.action_dim != c.action_dim {
+            return Err(mismatch("action_dim", batch.action_dim, c.action_dim, "action_dim"));
+        }
+        if c.method.uses_masks() && batch.num_concepts != c.num_concepts {
+            return Err(mismatch("num_concepts", batch.num_concepts, c.num_concepts, "num_concepts"));
+        }
+        let b = batch.batch_size;
+        let plane = self.frame_pixels();
+        let expect = |what: &'static str, got: usize, want: usize| {
+            if got == want { Ok(()) } else { Err(Error::shape(what, format!("expected {want} values, got {got}"))) }
+        };
+        expect("batch.obs", batch.obs.len(), b * 3 * c.frame_stack * plane)?;
+        expect("batch.next_obs", batch.next_obs.len(), b * 3 * c.frame_stack * plane)?;
+        expect("batch.action", batch.action.len(), b * c.action_dim)?;
+        expect("batch.reward", batch.reward.len(), b)?;
+        expect("batch.discount", batch.discount.len(), b)?;
+        if c.method.uses_masks() {
+            let masks = b * c.frame_stack * c.num_concepts * plane;
+            expect("batch.obs_masks", batch.obs_masks.len(), masks)?;
+            expect("batch.next_obs_masks", batch.next_obs_masks.len(), masks)?;
+        }
+        Ok(())
+    }
+
+    /// One DrQ-v2 gradient step on `batch` (sampled with the random shift) at agent step `step`:
+    /// critic (and, for CDE, concept head, decoder and encoder through α·L_critic + β·L_recons)
+    /// with the intrinsic rewards added to the n-step reward, then the actor on detached
+    /// features, then the target critic's EMA. Call it when [`Agent::should_update`] says so.
+    ///
+    /// # Errors
+    /// A batch that does not match the config, a failing exploration method, or a non-finite loss
+    /// (the step has then been applied; lower the learning rate).
+    pub fn update(&mut self, batch: &Batch, step: u64) -> Result<Metrics> {
+        self.check_batch(batch)?;
+        let std = self.schedule.value(step);
+        let mut scalars: Vec<(String, Tensor<1>)> = Vec::new();
+        let (features, critic_metrics) = self.update_critic(batch, step, std, &mut scalars)?;
+        let actor_metrics = self.update_actor(&features, batch.batch_size, std)?;
+        // DrQ-v2: `utils.soft_update_params(self.critic, self.critic_target, self.critic_target_tau)`.
+        self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.config.critic_target_tau);
+        self.num_updates += 1;
+
+        let mut ordered = critic_metrics;
+        ordered.extend(actor_metrics);
+        ordered.extend(scalars);
+        let (labels, tensors): (Vec<String>, Vec<Tensor<1>>) = ordered.into_iter().unzip();
+        let values: Vec<f32> = Tensor::cat(tensors, 0).into_data().try_to_vec().expect("f32 metrics");
+        let mut metrics = Metrics::new();
+        for (name, value) in labels.into_iter().zip(values) {
+            metrics.push(name, f64::from(value));
+        }
+        metrics.push(names::ACTOR_STDDEV, std);
+        for name in [names::CRITIC_LOSS, names::ACTOR_LOSS] {
+            let value = metrics.get(name).expect("reported above");
+            if !value.is_finite() {
+                return Err(non_finite(name, value, self.num_updates - 1));
+            }
+        }
+        Ok(metrics)
+    }
+
+    /// DrQ-v2's `update_critic`, with CDE's concept model and the exploration methods. Returns the
+    /// (pre-step) features of `obs` for the actor and the critic's metrics.
+    #[allow(clippy::type_complexity)]
+    fn update_critic(
+        &mut self,
+        batch: &Batch,
+        step: u64,
+        std: f64,
+        scalars: &mut Vec<(String, Tensor<1>)>,
+    ) -> Result<(Features, Vec<(String, Tensor<1>)>)> {
+        let b = batch.batch_size;
+        let size = self.config.image_size;
+        let channels = self.config.input_channels();
+        let mask_input = self.config.method.components().mask_input;
+        let obs_input = self.network_input(&batch.obs, mask_input.then_some(&batch.obs_masks[..]), b);
+        let next_input = self.network_input(&batch.next_obs, mask_input.then_some(&batch.next_obs_masks[..]), b);
+        let obs = upload(obs_input, [b, channels, size, size], &self.device);
+        let next_obs = upload(next_input, [b, channels, size, size], &self.device);
+        let wants_next_recon = self.explorations.iter().any(|e| e.needs_next_reconstruction());
+
+        // Features of obs, in the graph.
+        let repr = self.encoder.forward(Tensor::from_inner(obs.clone()));
+        let mut recon_loss = None;
+        let mut reconstruction = None;
+        let mut visible = None;
+        let concept = match &self.concept {
+            None => None,
+            Some(model) => {
+                let embeddings = model.head.forward(repr.clone());
+                let masks = batch.last_obs_masks();
+                let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.train_device);
+                let logits = model.decoder.forward(embeddings.c_plus.clone());
+                let per_sample = cde::bce_per_sample(logits, target);
+                let gate = match self.config.cde.gate_source_train {
+                    GateSource::Given => Gate::Given(&masks),
+                    GateSource::Predicted => Gate::Predicted,
+                };
+                let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
+                visible = Some(p.clone().mean());
+                recon_loss = Some(per_sample.clone().mean());
+                reconstruction = Some(ReconstructionLoss { obs: per_sample.detach().inner(), next_obs: None });
+                Some(cde::mix(&embeddings, Tensor::from_inner(p)))
+            }
+        };
+        let features = Features { repr: repr.clone(), concept };
+
+        // Features of next_obs with the online encoder, without gradient.
+        let next_repr = self.encoder.valid().forward(next_obs.clone());
+        let next_concept = match &self.concept {
+            None => None,
+            Some(model) => {
+                let decoder = model.decoder.valid();
+                let embeddings = model.head.valid().forward(next_repr.clone());
+                let masks = batch.last_next_obs_masks();
+                if wants_next_recon {
+                    let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.device);
+                    let logits = decoder.forward(embeddings.c_plus.clone());
+                    if let Some(r) = reconstruction.as_mut() {
+                        r.next_obs = Some(cde::bce_per_sample(logits, target));
+                    }
+                }
+                let gate = match self.config.cde.gate_source_train {
+                    GateSource::Given => Gate::Given(&masks),
+                    GateSource::Predicted => Gate::Predicted,
+                };
+                let p = self.gate(gate, &decoder, &embeddings, &self.device);
+                Some(cde::mix(&embeddings, p))
+            }
+        };
+        let next_features = Features { repr: next_repr, concept: next_concept };
+
+        // Intrinsic rewards and auxiliary losses.
+        let input = ExplorationInput {
+            batch,
+            step,
+            obs: &obs,
+            next_obs: &next_obs,
+            channels_per_frame: self.config.channels_per_frame(),
+            features: &repr,
+            reconstruction: reconstruction.as_ref(),
+            device: &self.device,
+            train_device: &self.train_device,
+        };
+        let mut intrinsic: Option<Tensor<1>> = None;
+        let mut auxiliary: Vec<Tensor<1>> = Vec::new();
+        for exploration in &mut self.explorations {
+            let output = exploration.evaluate(&input)?;
+            let name = exploration.name().to_owned();
+            if let Some(reward) = output.intrinsic_reward {
+                let reward = reward.without_autodiff();
+                if reward.dims() != [b] {
+                    return Err(Error::Exploration {
+                        name,
+                        message: format!("intrinsic reward has shape {:?}, expected [{b}]", reward.dims()),
+                    });
+                }
+                intrinsic = Some(match intrinsic {
+                    None => reward,
+                    Some(sum) => sum.add(reward),
+                });
+            }
+            auxiliary.extend(output.auxiliary_loss);
+            for (metric, value) in output.metrics {
+                scalars.push((format!("{name}/{metric}"), value.detach().without_autodiff().reshape([1])));
+            }
+        }
+
+        // The TD target, without gradient.
+        let next_mu = self.actor.valid().forward(&next_features);
+        let noise = upload(self.standard_normal(b * self.config.action_dim), [b, self.config.action_dim], &self.device);
+        let next_action = drqv2::sample_action(next_mu, std, Some(self.config.stddev_clip), noise);
+        let (target_q1, target_q2) = self.critic_target.forward(&next_features, next_action);
+        let extrinsic = upload(batch.reward.clone(), [b, 1], &self.device);
+        let reward = match &intrinsic {
+            None => extrinsic.clone(),
+            Some(r) => extrinsic.clone().add(r.clone().reshape([b, 1])),
+        };
+        let discount = upload(batch.discount.clone(), [b, 1], &self.device);
+        let target_q = drqv2::td_target(reward, discount, target_q1, target_q2);
+
+        // The critic's loss, plus CDE's reconstruction loss and the auxiliary losses.
+        let action = upload(batch.action.clone(), [b, self.config.action_dim], &self.train_device);
+        let (q1, q2) = self.critic.forward(&features, action);
+        let critic_loss = drqv2::critic_loss(q1.clone(), q2.clone(), Tensor::from_inner(target_q.clone()));
+        let mut total = match &recon_loss {
+            None => critic_loss.clone(),
+            Some(recon) => critic_loss.clone().mul_scalar(self.config.cde.alpha).add(recon.clone().mul_scalar(self.config.cde.beta)),
+        };
+        for loss in auxiliary {
+            total = total.add(loss);
+        }
+        let mut grads = total.backward();
+        let mut encoder_grads = GradientsParams::from_module(&mut grads, &self.encoder);
+        self.encoder = self.encoder_opt.step("encoder", self.encoder.clone(), &mut encoder_grads);
+        if let Some(model) = self.concept.as_mut() {
+            let mut head_grads = GradientsParams::from_module(&mut grads, &model.head);
+            model.head = self.encoder_opt.step("concept_head", model.head.clone(), &mut head_grads);
+            let mut decoder_grads = GradientsParams::from_module(&mut grads, &model.decoder);
+            model.decoder = self.decoder_opt.step("decoder", model.decoder.clone(), &mut decoder_grads);
+        }
+        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
+        self.critic = self.critic_opt.step("critic", self.critic.clone(), &mut critic_grads);
+        for exploration in &mut self.explorations {
+            exploration.apply_gradients(&mut grads)?;
+        }
+
+        let plain = |t: Tensor<1>| t.detach().without_autodiff();
+        let mut metrics = vec![
+            (names::CRITIC_TARGET_Q.to_owned(), target_q.mean()),
+            (names::CRITIC_Q1.to_owned(), plain(q1.mean())),
+            (names::CRITIC_Q2.to_owned(), plain(q2.mean())),
+            (names::CRITIC_LOSS.to_owned(), plain(critic_loss)),
+            (names::BATCH_REWARD.to_owned(), extrinsic.mean()),
+        ];
+        if let Some(r) = intrinsic {
+            metrics.push((names::INTRINSIC_REWARD.to_owned(), r.mean()));
+        }
+        if let Some(recon) = recon_loss {
+            metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(recon)));
+            metrics.push((names::CDE_TOTAL_LOSS.to_owned(), plain(total)));
+        }
+        if let Some(v) = visible {
+            metrics.push((names::CDE_VISIBLE_FRACTION.to_owned(), v));
+        }
+        Ok((features, metrics))
+    }
+
+    /// DrQ-v2's `update_actor` on the detached features of the pre-step encoder, against the
+    /// freshly updated critic (whose parameters take no gradient here).
+    fn update_actor(&mut self, features: &Features, batch_size: usize, std: f64) -> Result<Vec<(String, Tensor<1>)>> {
+        let a = self.config.action_dim;
+        let features = features.detach();
+        let mu = self.actor.forward(&features);
+        let noise = upload(self.standard_normal(batch_size * a), [batch_size, a], &self.train_device);
+        let action = drqv2::sample_action(mu.clone(), std, Some(self.config.stddev_clip), noise);
+        let critic = self.critic.clone().no_grad();
+        let (q1, q2) = critic.forward(&features, action.clone());
+        let loss = drqv2::actor_loss(q1, q2);
+        let mut grads = loss.backward();
+        let mut actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
+        self.actor = self.actor_opt.step("actor", self.actor.clone(), &mut actor_grads);
+
+        // log N(action; mu, std) summed over dimensions, batch mean; the Normal's entropy.
+        let half_log_two_pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let mu = mu.detach().without_autodiff();
+        let action = action.detach().without_autodiff();
+        let log_prob = action
+            .sub(mu)
+            .div_scalar(std)
+            .square()
+            .mul_scalar(-0.5)
+            .sum_dim(1)
+            .mean()
+            .sub_scalar(a as f64 * (std.ln() + half_log_two_pi));
+        let entropy = a as f64 * (0.5 + half_log_two_pi + std.ln());
+        Ok(vec![
+            (names::ACTOR_LOSS.to_owned(), loss.detach().without_autodiff()),
+            (names::ACTOR_LOGPROB.to_owned(), log_prob),
+            (names::ACTOR_ENT.to_owned(), Tensor::from_data(TensorData::new(vec![entropy as f32], [1]), &self.device)),
+        ])
+    }
+
+    /// Writes a checkpoint into `dir` (created if needed): [`TENSORS_FILE`] (networks, optimizer
+    /// moments, exploration state) and [`MANIFEST_FILE`] (config, counters, random state, the
+    /// tensor file's CRC32C). Each file is written to a temporary name, synced, then renamed; the
+    /// manifest last, so a crash leaves the previous checkpoint or a detectable mismatch, never a
+    /// silently mixed one.
+    ///
+    /// # Errors
+    /// File-system errors, naming the file.
+    pub fn save(&self, dir: impl AsRef<Path>) -> Result<()> {
+        let dir = dir.as_ref();
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_owned(), source })?;
+        let mut record = StateRecord::new();
+        record.put_module("encoder", &self.encoder);
+        record.put_module("actor", &self.actor);
+        record.put_module("critic", &self.critic);
+        record.put_module("critic_target", &self.critic_target);
+        if let Some(model) = &self.concept {
+            record.put_module("concept_head", &model.head);
+            record.put_module("decoder", &model.decoder);
+        }
+        record.put_adam("optim/encoder", &self.encoder_opt);
+        record.put_adam("optim/actor", &self.actor_opt);
+        record.put_adam("optim/critic", &self.critic_opt);
+        record.put_adam("optim/decoder", &self.decoder_opt);
+        record.put_value("agent/rng", &RngState::of(&self.rng));
+        for exploration in &self.explorations {
+            exploration.save_state(&mut record)?;
+        }
+        let tensors_path = dir.join(TENSORS_FILE);
+        let crc = write_atomically(&tensors_path, |tmp| record.write(tmp))?;
+        let manifest = Manifest {
+            format: CHECKPOINT_FORMAT,
+            crate_version: env!("CARGO_PKG_VERSION").to_owned(),
+            config: self.config.clone(),
+            seed: self.seed,
+            num_updates: self.num_updates,
+            explorations: self.explorations.iter().map(|e| e.name().to_owned()).collect(),
+            tensors_file: TENSORS_FILE.to_owned(),
+            tensors_crc32c: crc,
+        };
+        let text = serde_json::to_string_pretty(&manifest).expect("The manifest should serialize");
+        let manifest_path = dir.join(MANIFEST_FILE);
+        write_atomically(&manifest_path, |tmp| {
+            std::fs::write(tmp, text.as_bytes()).map_err(|source| Error::Io { path: tmp.to_owned(), source })?;
+            std::fs::File::open(tmp)
+                .and_then(|f| f.sync_all())
+                .map_err(|source| Error::Io { path: tmp.to_owned(), source })
+        })?;
+        Ok(())
+    }
+
+    /// Loads a checkpoint written by [`Agent::save`] onto `device`: the same networks, optimizer
+    /// states, counters and random state, so training resumes exactly and acting gives the same
+    /// actions. For deployment, act with `eval_mode = true` (CDE then needs no masks).
+    ///
+    /// # Errors
+    /// A missing, corrupt or mismatched file; the error names the file and what is wrong.
+    pub fn load(dir: impl AsRef<Path>, device: &Device) -> Result<Agent> {
+        Agent::load_with_explorations(dir, device, Vec::new())
+    }
+
+    /// [`Agent::load`] for an agent built with [`Agent::with_explorations`]: pass fresh instances
+    /// of the same extra methods; their state is restored from the checkpoint.
+    ///
+    /// # Errors
+    /// As [`Agent::load`], and extra methods that differ from the saved ones.
+    pub fn load_with_explorations(
+        dir: impl AsRef<Path>,
+        device: &Device,
+        extra: Vec<Box<dyn Exploration>>,
+    ) -> Result<Agent> {
+        let dir = dir.as_ref();
+        let manifest_path = dir.join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&manifest_path).map_err(|e| {
+            Error::checkpoint(&manifest_path, format!("cannot be read ({e}); is `{}` a checkpoint directory?", dir.display()))
+        })?;
+        let manifest: Manifest = serde_json::from_str(&text)
+            .map_err(|e| Error::checkpoint(&manifest_path, format!("is not a valid manifest: {e}")))?;
+        if manifest.format != CHECKPOINT_FORMAT {
+            return Err(Error::checkpoint(
+                &manifest_path,
+                format!("has format {} but this build reads format {CHECKPOINT_FORMAT}", manifest.format),
+            ));
+        }
+        manifest.config.validate().map_err(|e| Error::checkpoint(&manifest_path, format!("holds an invalid config: {e}")))?;
+        let mut agent = Agent::with_explorations(manifest.config.clone(), device, manifest.seed, extra)?;
+        let names: Vec<String> = agent.explorations.iter().map(|e| e.name().to_owned()).collect();
+        if names != manifest.explorations {
+            return Err(Error::checkpoint(
+                &manifest_path,
+                format!("was saved with exploration methods {:?} but this agent has {names:?}", manifest.explorations),
+            ));
+        }
+        let tensors_path = dir.join(&manifest.tensors_file);
+        let (mut record, crc) = StateRecord::read(&tensors_path)?;
+        if crc != manifest.tensors_crc32c {
+            return Err(Error::checkpoint(
+                &tensors_path,
+                format!(
+                    "does not belong to {}: its CRC32C is {crc:08x}, the manifest expects {:08x} (interrupted save?)",
+                    manifest_path.display(),
+                    manifest.tensors_crc32c
+                ),
+            ));
+        }
+        agent.restore(&mut record).map_err(|e| at_file(e, &tensors_path))?;
+        agent.num_updates = manifest.num_updates;
+        Ok(agent)
+    }
+
+    fn restore(&mut self, record: &mut StateRecord) -> Result<()> {
+        self.encoder = record.take_module("encoder", self.encoder.clone())?;
+        self.actor = record.take_module("actor", self.actor.clone())?;
+        self.critic = record.take_module("critic", self.critic.clone())?;
+        self.critic_target = record.take_module("critic_target", self.critic_target.clone())?;
+        if let Some(model) = self.concept.as_mut() {
+            model.head = record.take_module("concept_head", model.head.clone())?;
+            model.decoder = record.take_module("decoder", model.decoder.clone())?;
+        }
+        let device = self.device.clone();
+        record.take_adam("optim/encoder", &mut self.encoder_opt, &device)?;
+        record.take_adam("optim/actor", &mut self.actor_opt, &device)?;
+        record.take_adam("optim/critic", &mut self.critic_opt, &device)?;
+        record.take_adam("optim/decoder", &mut self.decoder_opt, &device)?;
+        let rng: RngState = record.take_value("agent/rng")?;
+        self.rng = rng.restore().map_err(|reason| Error::checkpoint("agent/rng", reason))?;
+        for exploration in &mut self.explorations {
+            exploration.load_state(record)?;
+        }
+        if let Some(reason) = record.leftover() {
+            return Err(Error::checkpoint("", reason));
+        }
+        Ok(())
+    }
+}
+
+/// Puts a record-level error (named by its tensor group) under the file it came from.
+fn at_file(error: Error, file: &Path) -> Error {
+    match error {
+        Error::Checkpoint { path, reason } if path.as_os_str().is_empty() => Error::checkpoint(file, reason),
+        Error::Checkpoint { path, reason } => Error::checkpoint(file, format!("`{}` {reason}", path.display())),
+        other => other,
+    }
+}
+
+/// Runs `write` on `path.tmp`, then renames it over `path`.
+fn write_atomically<T>(path: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    let mut tmp = PathBuf::from(path);
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    tmp.set_file_name(format!(".{name}.tmp"));
+    let value = write(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(|source| Error::Io { path: path.to_owned(), source })?;
+    Ok(value)
+}
+
+/// The checkpoint manifest ([`MANIFEST_FILE`]).
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Manifest {
+    format: u32,
+    crate_version: String,
+    config: AgentConfig,
+    seed: u64,
+    num_updates: u64,
+    explorations: Vec<String>,
+    tensors_file: String,
+    tensors_crc32c: u32,
+}

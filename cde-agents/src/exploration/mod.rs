@@ -1,0 +1,119 @@
+//! The exploration extension point: one trait through which every intrinsic reward and every
+//! auxiliary loss reaches the DrQ-v2 update. CDE's reconstruction reward ([`ReconstructionReward`]),
+//! DRND ([`Drnd`]) and the RGBM pixel-count reward ([`PixelReward`]) are implemented through it,
+//! and a method defined outside this crate plugs in the same way
+//! (`cde-agents/examples/rnd.rs` adds plain RND).
+//!
+//! Within [`crate::Agent::update`], before the critic step, every method's
+//! [`Exploration::evaluate`] sees the batch, the network input, the encoder's features and (for
+//! the CDE variants) the per-sample reconstruction losses. Its intrinsic reward (`[B]`, no
+//! gradient) is added to the batch's n-step reward in the TD target; its auxiliary loss (a scalar
+//! in the autodiff graph) is added to the critic's loss, so one backward serves both. Afterwards
+//! [`Exploration::apply_gradients`] lets the method take its own parameters' gradients and step
+//! its own optimizer. The encoder's gradients (including any from an auxiliary loss on
+//! `features`) stay with the agent's encoder optimizer.
+
+mod drnd;
+mod pixel;
+mod recon;
+
+pub use drnd::{Drnd, drnd_bonus};
+pub use pixel::PixelReward;
+pub use recon::ReconstructionReward;
+
+use burn::tensor::{Device, Gradients, Tensor};
+use cde_core::Batch;
+
+use crate::error::Result;
+use crate::record::StateRecord;
+
+/// Per-sample reconstruction losses of the CDE variants' mask decoder, without gradient.
+#[derive(Clone, Debug)]
+pub struct ReconstructionLoss {
+    /// BCE of the masks predicted for `obs` against the given (shifted) masks, `[B]`.
+    pub obs: Tensor<1>,
+    /// The same for `next_obs`, `[B]`, when some method asked for it
+    /// ([`Exploration::needs_next_reconstruction`]).
+    pub next_obs: Option<Tensor<1>>,
+}
+
+/// What an exploration method sees of one update.
+pub struct ExplorationInput<'a> {
+    /// The replay batch as sampled: u8 frames, given masks, n-step rewards.
+    pub batch: &'a Batch,
+    /// The agent step of this update.
+    pub step: u64,
+    /// The encoder's input for `obs`: `[B, C_in, H, W]`, raw 0..=255 values as f32 (RGB, plus
+    /// the masks as 0/255 channels for RGBM), on [`ExplorationInput::device`].
+    pub obs: &'a Tensor<4>,
+    /// The same for `next_obs`.
+    pub next_obs: &'a Tensor<4>,
+    /// Channels of one frame in `obs` (3, or 3 + C for RGBM); the newest frame is the last
+    /// `channels_per_frame` channels.
+    pub channels_per_frame: usize,
+    /// The encoder's features of `obs`, `[B, repr_dim]`, in the autodiff graph: an auxiliary
+    /// loss built on them trains the encoder.
+    pub features: &'a Tensor<2>,
+    /// Reconstruction losses (CDE variants only).
+    pub reconstruction: Option<&'a ReconstructionLoss>,
+    /// The device without autodiff (where `obs` lives and intrinsic rewards are expected).
+    pub device: &'a Device,
+    /// The same device with autodiff, for trainable parameters.
+    pub train_device: &'a Device,
+}
+
+impl ExplorationInput<'_> {
+    /// The newest frame of `obs` (or of `next_obs` when `next` is true): `[B, channels_per_frame,
+    /// H, W]`.
+    pub fn last_frame(&self, next: bool) -> Tensor<4> {
+        let obs = if next { self.next_obs } else { self.obs };
+        let [_, channels, _, _] = obs.dims();
+        obs.clone().narrow(1, channels - self.channels_per_frame, self.channels_per_frame)
+    }
+}
+
+/// What an exploration method returns for one update.
+#[derive(Default)]
+pub struct ExplorationOutput {
+    /// Added to the batch's n-step reward: `[B]`, without gradient, on the input's `device`.
+    pub intrinsic_reward: Option<Tensor<1>>,
+    /// Added to the critic's loss before the backward: a `[1]` tensor in the autodiff graph.
+    pub auxiliary_loss: Option<Tensor<1>>,
+    /// Scalars to report, each `[1]`; named `<name>/<metric>` in the update's metrics.
+    pub metrics: Vec<(String, Tensor<1>)>,
+}
+
+/// An exploration method: an intrinsic reward and/or an auxiliary loss computed on each replay
+/// batch. See the module docs for where each part enters the update.
+pub trait Exploration: Send {
+    /// A short name, the namespace of its metrics and checkpoint entries (`drnd`, `rnd`, ...).
+    /// Unique within one agent.
+    fn name(&self) -> &str;
+
+    /// A loggable description with its parameters, e.g. `drnd(targets=5, alpha=0.95)`.
+    fn describe(&self) -> String;
+
+    /// Whether [`ExplorationInput::reconstruction`] should carry the `next_obs` losses too
+    /// (they cost a decoder pass). Default: no.
+    fn needs_next_reconstruction(&self) -> bool {
+        false
+    }
+
+    /// Computes this batch's intrinsic reward, auxiliary loss and metrics.
+    fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput>;
+
+    /// Called after the backward of the combined loss, with the gradients the agent's own
+    /// networks have not taken: remove this method's parameters' gradients and step its
+    /// optimizer. Default: nothing to train.
+    fn apply_gradients(&mut self, grads: &mut Gradients) -> Result<()> {
+        let _ = grads;
+        Ok(())
+    }
+
+    /// Writes everything a resumed run needs (networks, optimizer moments, statistics, random
+    /// state) into `record`, under keys starting with [`Exploration::name`].
+    fn save_state(&self, record: &mut StateRecord) -> Result<()>;
+
+    /// Restores what [`Exploration::save_state`] wrote, removing it from `record`.
+    fn load_state(&mut self, record: &mut StateRecord) -> Result<()>;
+}

@@ -1,0 +1,110 @@
+//! CDE's intrinsic reward: r_int = γ·clip(L_recons, 0, 1) per sample (paper eq. 5), computed
+//! from the mask decoder's per-sample BCE, so states whose concept the decoder has not yet
+//! learned to reconstruct pay more.
+
+use crate::config::RewardFrame;
+use crate::error::{Error, Result};
+use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
+use crate::record::StateRecord;
+
+/// The reconstruction reward (RR in the ablation table). Stateless: the decoder it reads belongs
+/// to the agent's concept model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReconstructionReward {
+    gamma: f64,
+    frame: RewardFrame,
+}
+
+impl ReconstructionReward {
+    /// `gamma` scales the clipped loss (so the reward lies in [0, gamma]); `frame` says whether
+    /// the loss of `obs` or of `next_obs` is used.
+    pub fn new(gamma: f64, frame: RewardFrame) -> ReconstructionReward {
+        ReconstructionReward { gamma, frame }
+    }
+}
+
+impl Exploration for ReconstructionReward {
+    fn name(&self) -> &str {
+        "cde"
+    }
+
+    fn describe(&self) -> String {
+        format!("reconstruction_reward(gamma={}, frame={:?})", self.gamma, self.frame)
+    }
+
+    fn needs_next_reconstruction(&self) -> bool {
+        self.frame == RewardFrame::NextObs
+    }
+
+    fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput> {
+        let error = |message: &str| Error::Exploration { name: "cde".to_owned(), message: message.to_owned() };
+        let losses = input.reconstruction.ok_or_else(|| error("needs the reconstruction losses of a concept head"))?;
+        let loss = match self.frame {
+            RewardFrame::Obs => losses.obs.clone(),
+            RewardFrame::NextObs => {
+                losses.next_obs.clone().ok_or_else(|| error("needs the next_obs reconstruction losses"))?
+            }
+        };
+        let reward = loss.clamp(0.0, 1.0).mul_scalar(self.gamma);
+        Ok(ExplorationOutput {
+            metrics: vec![("reconstruction_reward".to_owned(), reward.clone().mean())],
+            intrinsic_reward: Some(reward),
+            auxiliary_loss: None,
+        })
+    }
+
+    fn save_state(&self, _record: &mut StateRecord) -> Result<()> {
+        Ok(())
+    }
+
+    fn load_state(&mut self, _record: &mut StateRecord) -> Result<()> {
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::exploration::ReconstructionLoss;
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    #[test]
+    fn reward_is_the_clipped_loss_times_gamma() {
+        let device = Device::flex();
+        let losses = vec![0.0f32, 0.25, 0.999, 1.0, 3.5, 40.0];
+        let b = losses.len();
+        let reconstruction = ReconstructionLoss {
+            obs: Tensor::from_data(TensorData::new(losses.clone(), [b]), &device),
+            next_obs: Some(Tensor::zeros([b], &device)),
+        };
+        let batch = cde_core::Batch::default();
+        let obs = Tensor::<4>::zeros([b, 3, 1, 1], &device);
+        let features = Tensor::<2>::zeros([b, 1], &device);
+        let train_device = device.clone().autodiff();
+        let input = ExplorationInput {
+            batch: &batch,
+            step: 0,
+            obs: &obs,
+            next_obs: &obs,
+            channels_per_frame: 3,
+            features: &features,
+            reconstruction: Some(&reconstruction),
+            device: &device,
+            train_device: &train_device,
+        };
+        let gamma = 0.3;
+        let out = ReconstructionReward::new(gamma, RewardFrame::Obs).evaluate(&input).unwrap();
+        let reward: Vec<f32> = out.intrinsic_reward.unwrap().into_data().try_to_vec().unwrap();
+        for (r, l) in reward.iter().zip(&losses) {
+            assert!((0.0..=gamma as f32).contains(r), "{r} outside [0, {gamma}]");
+            assert!((r - gamma as f32 * l.min(1.0)).abs() < 1e-6);
+        }
+        assert!(out.auxiliary_loss.is_none());
+        // The next_obs variant reads the other losses; without a concept head it is an error.
+        let out = ReconstructionReward::new(gamma, RewardFrame::NextObs).evaluate(&input).unwrap();
+        let reward: Vec<f32> = out.intrinsic_reward.unwrap().into_data().try_to_vec().unwrap();
+        assert!(reward.iter().all(|r| *r == 0.0));
+        let input = ExplorationInput { reconstruction: None, ..input };
+        assert!(ReconstructionReward::new(gamma, RewardFrame::Obs).evaluate(&input).is_err());
+    }
+}
