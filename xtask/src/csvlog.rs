@@ -3,7 +3,7 @@
 use std::fs::{File, OpenOptions};
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 
 /// An append-only CSV whose header is fixed by the first row written (or found on disk).
 pub struct CsvLog {
@@ -24,13 +24,19 @@ impl CsvLog {
         Ok(CsvLog { path: path.to_path_buf(), header, writer: None })
     }
 
-    /// Appends one row; the first row of a new file fixes the columns. Later rows must use the
-    /// same names (a metric that disappears is written empty; a new one is an error).
+    /// Appends one row. The first row of a new file fixes the columns; a row that brings new
+    /// columns (the agent's metrics appear once updates start) widens the header, rewriting the
+    /// rows so far with those cells empty. A column missing from a row is written empty.
     pub fn write(&mut self, row: &[(String, f64)]) -> Result<()> {
-        let header = self.header.get_or_insert_with(|| row.iter().map(|(k, _)| k.clone()).collect()).clone();
-        if let Some((unknown, _)) = row.iter().find(|(k, _)| !header.contains(k)) {
-            bail!("{}: column `{unknown}` is not in the header {:?}", self.path.display(), header);
+        let header = self.header.get_or_insert_with(|| row.iter().map(|(k, _)| k.clone()).collect());
+        let new_columns: Vec<String> = row.iter().map(|(k, _)| k.clone()).filter(|k| !header.contains(k)).collect();
+        if !new_columns.is_empty() {
+            header.extend(new_columns);
+            let header = header.clone();
+            self.writer = None;
+            self.rewrite_with_header(&header)?;
         }
+        let header = self.header.clone().expect("header set above");
         if self.writer.is_none() {
             let fresh = !self.path.exists() || std::fs::metadata(&self.path)?.len() == 0;
             let file = OpenOptions::new()
@@ -52,6 +58,22 @@ impl CsvLog {
         writer.write_record(&record)?;
         writer.flush().with_context(|| format!("writing {}", self.path.display()))?;
         Ok(())
+    }
+
+    fn rewrite_with_header(&self, header: &[String]) -> Result<()> {
+        if !self.path.exists() {
+            return Ok(());
+        }
+        let (old_header, rows) = read(&self.path)?;
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer.write_record(header)?;
+        for row in &rows {
+            writer.write_record(header.iter().map(|column| {
+                old_header.iter().position(|h| h == column).map(|i| row[i]).filter(|v| !v.is_nan()).map(format_value).unwrap_or_default()
+            }))?;
+        }
+        let bytes = writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+        crate::fsutil::write_atomic(&self.path, &bytes)
     }
 }
 
@@ -112,7 +134,12 @@ mod tests {
         let mut log = CsvLog::open(&path).unwrap();
         log.write(&row(20000.0, 2.0)).unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "frame,episode_reward\n10000,1.5\n20000,2\n");
-        assert!(log.write(&[("surprise".into(), 1.0)]).is_err());
+        // Metrics that appear later widen the header; earlier rows get empty cells.
+        log.write(&[("frame".into(), 30000.0), ("critic_loss".into(), 0.25)]).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            "frame,episode_reward,critic_loss\n10000,1.5,\n20000,2,\n30000,,0.25\n"
+        );
     }
 
     #[test]

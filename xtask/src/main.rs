@@ -1,1 +1,327 @@
-fn main() {}
+//! `cargo xtask`: the front door of CDE-rs.
+//!
+//! ```text
+//! cargo xtask train                      # CDE on Microwave, ground-truth masks, CPU, paper settings
+//! cargo xtask train --preset quick       # a few minutes on a laptop; writes every artifact
+//! cargo xtask train --resume RUN_DIR     # continue a run from its last checkpoint and replay
+//! cargo xtask eval RUN_DIR/checkpoints/latest
+//! cargo xtask plot runs/*                # success curves (mean ± s.e. over seeds) + heatmaps
+//! cargo xtask sweep --tasks microwave,knob --methods cde,rgb --seeds 0,1,2 --workers 2
+//! cargo xtask report sweeps/NAME         # the paper's tables from a sweep
+//! ```
+
+mod config;
+mod csvlog;
+mod fsutil;
+mod plot;
+mod report;
+mod sweep;
+mod tensorboard;
+mod train;
+mod video;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+
+use crate::config::{Preset, TrainConfig};
+
+/// CDE-rs: Concept-Driven Exploration for visual RL, in Rust.
+#[derive(Parser, Debug)]
+#[command(name = "cargo xtask", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train an agent (default: CDE on Microwave with ground-truth masks, paper settings, CPU).
+    Train(TrainArgs),
+    /// Evaluate a checkpoint in deployment mode (CDE acts without any mask source).
+    Eval(EvalArgs),
+    /// Plot success-rate curves (mean ± standard error across seeds) and exploration heatmaps.
+    Plot(PlotArgs),
+    /// Expand a grid of runs into a manifest; run it with local workers or emit a Slurm array script.
+    Sweep(SweepArgs),
+    /// Run one line of a sweep manifest (what local workers and Slurm array tasks execute).
+    SweepRun(SweepRunArgs),
+    /// Write the paper's tables (mean ± standard error per task and method) for a sweep.
+    Report(ReportArgs),
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    /// Starting point: `paper` (3e5 frames, batch 256) or `quick` (a few minutes; every artifact).
+    #[arg(long, value_enum, default_value = "paper")]
+    preset: Preset,
+    /// A TOML file with [run], [agent] and [env] sections, applied over the preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Task: microwave, knob, switch, cabinet or lift (`run.task`).
+    #[arg(long)]
+    task: Option<String>,
+    /// Method: rgb, rgbm, rgb-drnd, rgbm-drnd, cde, cde-row1 .. cde-row5 (`agent.method`).
+    #[arg(long)]
+    method: Option<String>,
+    /// Masks the agent is given: gt, noise:Q (flip probability Q = 1 - accuracy), vlm, external:CMD (`run.mask_source`).
+    #[arg(long)]
+    masks: Option<String>,
+    /// Burn device: flex (CPU) or wgpu (GPU, or lavapipe on a CPU machine) (`run.device`).
+    #[arg(long)]
+    device: Option<String>,
+    /// Env frames to train for (`run.num_train_frames`; frames = agent steps x action repeat).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Seed of the run (`run.seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Minibatch size (`run.batch_size`).
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// The run directory (default `runs/{task}__{method}__{masks}__{seed}__{time}`).
+    #[arg(long, conflicts_with = "resume")]
+    run_dir: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint and saved replay.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// `key=value` overrides, e.g. `agent.lr=3e-4 env.terminate_on_success=true`.
+    overrides: Vec<String>,
+}
+
+impl TrainArgs {
+    /// The named flags as overrides, in front of the free-form ones.
+    fn overrides(&self) -> Vec<String> {
+        let mut all = Vec::new();
+        let mut flag = |key: &str, value: Option<String>| {
+            if let Some(value) = value {
+                all.push(format!("{key}={value}"));
+            }
+        };
+        flag("run.task", self.task.clone());
+        flag("agent.method", self.method.clone());
+        flag("run.mask_source", self.masks.clone());
+        flag("run.device", self.device.clone());
+        flag("run.num_train_frames", self.steps.map(|v| v.to_string()));
+        flag("run.seed", self.seed.map(|v| v.to_string()));
+        flag("run.batch_size", self.batch_size.map(|v| v.to_string()));
+        all.extend(self.overrides.iter().cloned());
+        all
+    }
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    /// A checkpoint directory, or a run directory (its latest checkpoint).
+    checkpoint: PathBuf,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// Seed of the evaluation episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write a GIF of the first episode into this directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+struct PlotArgs {
+    /// Run directories (each with config.toml and eval.csv).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Where to write the figures.
+    #[arg(long, default_value = "figures")]
+    out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+struct SweepArgs {
+    /// Comma-separated task ids.
+    #[arg(long, value_delimiter = ',', default_value = "microwave")]
+    tasks: Vec<String>,
+    /// Comma-separated methods (rgb, rgbm, rgb-drnd, rgbm-drnd, cde, ablation rows).
+    #[arg(long, value_delimiter = ',', default_value = "cde")]
+    methods: Vec<String>,
+    /// Comma-separated mask settings (gt, noise:Q, vlm, external:CMD).
+    #[arg(long, value_delimiter = ',', default_value = "gt")]
+    masks: Vec<String>,
+    /// Comma-separated seeds.
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    seeds: Vec<u64>,
+    /// The sweep directory (manifest, runs, report).
+    #[arg(long, default_value = "sweeps/sweep")]
+    out: PathBuf,
+    /// Run the manifest here with this many worker processes.
+    #[arg(long, conflicts_with = "slurm")]
+    workers: Option<usize>,
+    /// Write a Slurm job-array script (`sbatch SWEEP/sweep.sbatch`) instead of running locally.
+    #[arg(long)]
+    slurm: bool,
+    /// Slurm: CPUs per array task.
+    #[arg(long, default_value_t = 4)]
+    cpus_per_task: u32,
+    /// Slurm: wall-time limit per array task.
+    #[arg(long, default_value = "48:00:00")]
+    time: String,
+    /// Slurm: extra `#SBATCH` option, repeatable (e.g. `--sbatch=--partition=gpu`).
+    #[arg(long = "sbatch")]
+    sbatch_extra: Vec<String>,
+    /// `key=value` config overrides shared by every run (e.g. `run.num_train_frames=100000`).
+    overrides: Vec<String>,
+}
+
+#[derive(Args, Debug)]
+struct SweepRunArgs {
+    /// The manifest written by `xtask sweep`.
+    #[arg(long)]
+    manifest: PathBuf,
+    /// Which line (0-based; Slurm passes $SLURM_ARRAY_TASK_ID).
+    #[arg(long)]
+    index: usize,
+}
+
+#[derive(Args, Debug)]
+struct ReportArgs {
+    /// The sweep directory (with manifest.jsonl).
+    sweep_dir: PathBuf,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,wgpu_core=warn,wgpu_hal=warn,naga=warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Train(args) => run_train(args),
+        Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
+        Command::Plot(args) => run_plot(args),
+        Command::Sweep(args) => run_sweep(args),
+        Command::SweepRun(args) => run_sweep_line(args),
+        Command::Report(args) => {
+            let markdown = report::report(&args.sweep_dir)?;
+            println!("{markdown}");
+            Ok(())
+        }
+    }
+}
+
+fn run_train(args: TrainArgs) -> Result<()> {
+    if let Some(run_dir) = &args.resume {
+        anyhow::ensure!(
+            args.overrides().is_empty() && args.config.is_none(),
+            "--resume continues a run with its own config.toml; drop the other flags"
+        );
+        let config = TrainConfig::load(&run_dir.join("config.toml"))?;
+        let summary = train::train(config, run_dir, true)?;
+        println!("stopped at step {} in {}", summary.global_step, summary.run_dir.display());
+        return Ok(());
+    }
+    let config = TrainConfig::resolve(args.preset, args.config.as_deref(), &args.overrides())?;
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        let time = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let masks = config.run.mask_source.to_string().replace([':', '/', ' '], "_");
+        PathBuf::from("runs").join(format!("{}__{}__{masks}__{}__{time}", config.run.task, config.agent.method, config.run.seed))
+    });
+    // An existing run directory with a checkpoint is resumed rather than overwritten.
+    let resume = run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    let summary = if resume {
+        println!("{} already holds a run; resuming it", run_dir.display());
+        let config = TrainConfig::load(&run_dir.join("config.toml"))?;
+        train::train(config, &run_dir, true)?
+    } else {
+        train::train(config, &run_dir, false)?
+    };
+    if !summary.interrupted {
+        let eval = summary.last_eval_success.map_or("no evaluation".to_owned(), |s| format!("last eval success rate {s:.2}"));
+        println!("finished {} steps, {eval}; see {}", summary.global_step, summary.run_dir.display());
+    }
+    Ok(())
+}
+
+fn run_plot(args: PlotArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let curves = plot::success_curves(&args.runs)?;
+    for file in plot::plot_success(&curves, &args.out.join("success_rate"))? {
+        println!("wrote {}", file.display());
+    }
+    for run in &args.runs {
+        let key = plot::RunKey::of_run(run)?;
+        let positions = plot::read_ee_positions(run)?;
+        let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+        let out = args.out.join(format!("heatmap_{name}.png"));
+        plot::plot_heatmap(&positions, &format!("{} / {} — end-effector positions", key.task, key.label()), &out)?;
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn run_sweep(args: SweepArgs) -> Result<()> {
+    let grid = sweep::Grid { tasks: args.tasks, methods: args.methods, masks: args.masks, seeds: args.seeds, overrides: args.overrides };
+    let lines = grid.expand(&args.out)?;
+    let manifest = args.out.join("manifest.jsonl");
+    sweep::write_manifest(&manifest, &lines)?;
+    println!("wrote {} ({} runs)", manifest.display(), lines.len());
+    let binary = std::env::current_exe().context("locating the xtask binary")?;
+    if args.slurm {
+        let options = sweep::SlurmOptions { cpus_per_task: args.cpus_per_task, time: args.time, extra: args.sbatch_extra };
+        let script = sweep::slurm_script(&manifest, lines.len(), &binary, &options);
+        let path = args.out.join("sweep.sbatch");
+        fsutil::write_atomic(&path, script.as_bytes())?;
+        println!("wrote {}; submit it with `sbatch {}`", path.display(), path.display());
+        return Ok(());
+    }
+    let Some(workers) = args.workers else {
+        println!("run it with `--workers N`, or `--slurm` for a cluster job array");
+        return Ok(());
+    };
+    run_local_workers(&binary, &manifest, lines.len(), workers.max(1))
+}
+
+/// Runs the manifest with `workers` child processes, each executing one line at a time.
+fn run_local_workers(binary: &std::path::Path, manifest: &std::path::Path, lines: usize, workers: usize) -> Result<()> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failures = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let index = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    if index >= lines {
+                        break;
+                    }
+                    let status = std::process::Command::new(binary)
+                        .arg("sweep-run")
+                        .arg("--manifest")
+                        .arg(manifest)
+                        .arg("--index")
+                        .arg(index.to_string())
+                        .status();
+                    match status {
+                        Ok(s) if s.success() => println!("sweep line {index} finished"),
+                        other => failures.lock().unwrap().push(format!("line {index}: {other:?}")),
+                    }
+                }
+            });
+        }
+    });
+    let failures = failures.into_inner().unwrap();
+    anyhow::ensure!(failures.is_empty(), "{} sweep line(s) failed:\n{}", failures.len(), failures.join("\n"));
+    Ok(())
+}
+
+fn run_sweep_line(args: SweepRunArgs) -> Result<()> {
+    let lines = sweep::read_manifest(&args.manifest)?;
+    let line = lines
+        .iter()
+        .find(|l| l.index == args.index)
+        .with_context(|| format!("{} has no line {} (it has {})", args.manifest.display(), args.index, lines.len()))?;
+    let config = TrainConfig::resolve(Preset::Paper, None, &line.all_overrides())?;
+    // A preempted or repeated array task resumes its own run directory.
+    let resume = line.run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    let summary = train::train(config, &line.run_dir, resume)?;
+    anyhow::ensure!(!summary.interrupted, "sweep line {} was interrupted at step {}", line.index, summary.global_step);
+    Ok(())
+}

@@ -34,7 +34,7 @@ impl RunKey {
                 .map(|v| v.as_str().map(str::to_owned).unwrap_or_else(|| v.to_string()))
                 .with_context(|| format!("{} has no `{section}.{key}`", path.display()))
         };
-        Ok(RunKey { task: get("run", "task")?, method: get("agent", "method")?, masks: get("run", "masks")? })
+        Ok(RunKey { task: get("run", "task")?, method: get("agent", "method")?, masks: get("run", "mask_source")? })
     }
 
     /// `method (masks)`, the legend label.
@@ -171,7 +171,7 @@ pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path) -> R
         }
     }
     let root = BitMapBackend::new(out, (1200, 430)).into_drawing_area();
-    let err = |e: DrawingAreaErrorKind<std::io::Error>| anyhow::anyhow!("drawing {}: {e}", out.display());
+    let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {e}", out.display());
     root.fill(&WHITE).map_err(err)?;
     let (header, body) = root.split_vertically(40);
     header.titled(title, ("sans-serif", 24)).map_err(err)?;
@@ -220,7 +220,7 @@ mod tests {
     fn fake_run(dir: &Path, seed: u64, rates: &[f64]) -> PathBuf {
         let run = dir.join(format!("microwave__cde__gt__{seed}"));
         std::fs::create_dir_all(&run).unwrap();
-        std::fs::write(run.join("config.toml"), "[run]\ntask = \"microwave\"\nmasks = \"gt\"\n[agent]\nmethod = \"cde\"\n").unwrap();
+        std::fs::write(run.join("config.toml"), "[run]\ntask = \"microwave\"\nmask_source = \"gt\"\n[agent]\nmethod = \"cde\"\n").unwrap();
         let mut csv = String::from("frame,success_rate\n");
         for (i, r) in rates.iter().enumerate() {
             csv.push_str(&format!("{},{r}\n", (i + 1) * 10_000));

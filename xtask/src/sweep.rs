@@ -35,7 +35,7 @@ impl ManifestLine {
         let mut all = self.overrides.clone();
         all.push(format!("run.task={}", self.task));
         all.push(format!("agent.method={}", self.method));
-        all.push(format!("run.masks={}", self.masks));
+        all.push(format!("run.mask_source={}", self.masks));
         all.push(format!("run.seed={}", self.seed));
         all
     }
@@ -177,7 +177,7 @@ mod tests {
         assert_eq!(dirs.len(), lines.len(), "run directories are unique");
         assert_eq!(
             lines[4].all_overrides(),
-            ["run.num_train_frames=1000", "run.task=microwave", "agent.method=cde", "run.masks=noise:0.25", "run.seed=1"]
+            ["run.num_train_frames=1000", "run.task=microwave", "agent.method=cde", "run.mask_source=noise:0.25", "run.seed=1"]
         );
     }
 

@@ -147,16 +147,16 @@ fn fields(mut bytes: &[u8]) -> Result<Vec<(u32, u64, &[u8])>> {
         }
         anyhow::bail!("varint too long")
     }
+    fn take<'a>(bytes: &mut &'a [u8], n: usize) -> Result<&'a [u8]> {
+        anyhow::ensure!(bytes.len() >= n, "truncated field");
+        let (head, rest) = bytes.split_at(n);
+        *bytes = rest;
+        Ok(head)
+    }
     let mut out = Vec::new();
     while !bytes.is_empty() {
         let key = varint(&mut bytes)?;
         let (field, wire) = ((key >> 3) as u32, key & 7);
-        let take = |bytes: &mut &[u8], n: usize| -> Result<&[u8]> {
-            anyhow::ensure!(bytes.len() >= n, "truncated field");
-            let (head, rest) = bytes.split_at(n);
-            *bytes = rest;
-            Ok(head)
-        };
         match wire {
             0 => out.push((field, varint(&mut bytes)?, &[][..])),
             1 => out.push((field, 0, take(&mut bytes, 8)?)),

@@ -1,0 +1,524 @@
+//! `xtask train`: DrQ-v2's training loop (facebookresearch/drqv2 `train.py`) around CDE-rs.
+//!
+//! Per agent step: finish and store the episode when it ended (then log and checkpoint), evaluate
+//! on schedule, act (uniform for the first `num_expl_steps`), update once the seed frames are in,
+//! step the env, turn its ground-truth masks into the given masks, store the transition.
+//!
+//! The run directory holds everything: `config.toml` (written first), `train.csv`, `eval.csv`,
+//! `tb/` (TensorBoard), `replay/` (one file per finished episode), `checkpoints/`,
+//! `eval/*.gif` (wrist camera with the given and predicted masks), `ee_positions.csv`.
+//!
+//! Lines a researcher is meant to change are marked `// algorithm:`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use cde_agents::{Agent, DeviceChoice};
+use cde_core::{Action, DeviceKind, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, Observation, ReplayBuffer, TaskSpec};
+use cde_envs::TaskEnv;
+use cde_render::{Renderer, RendererBuilder};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::TrainConfig;
+use crate::csvlog::{self, CsvLog};
+use crate::fsutil::write_atomic;
+use crate::tensorboard::EventWriter;
+use crate::video;
+
+/// Where checkpoints live inside a run directory.
+pub const CHECKPOINT_DIR: &str = "checkpoints";
+/// The file in [`CHECKPOINT_DIR`] that names the newest complete checkpoint.
+pub const LATEST_FILE: &str = "latest";
+/// How many complete checkpoints are kept (the newest ones).
+const CHECKPOINTS_KEPT: usize = 2;
+/// Env seeds of evaluation episodes are offset so they never coincide with training seeds.
+const EVAL_SEED_OFFSET: u64 = 1 << 40;
+
+/// The loop counters saved with every checkpoint.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopState {
+    /// Agent steps taken so far.
+    pub global_step: u64,
+    /// Episodes finished so far.
+    pub global_episode: u64,
+    /// Training wall time before this process started (s), so `total_time` keeps counting.
+    pub total_time_s: f64,
+    /// Success rate of the last evaluation, for the progress bar.
+    pub last_eval_success: Option<f64>,
+}
+
+/// What a finished (or interrupted) `train` reports.
+#[derive(Debug)]
+pub struct Summary {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Agent steps taken.
+    pub global_step: u64,
+    /// Whether Ctrl-C stopped it early.
+    pub interrupted: bool,
+    /// Success rate of the last evaluation.
+    pub last_eval_success: Option<f64>,
+}
+
+/// Builds the wgpu renderer for the wrist camera (one per process; lavapipe on a CPU machine).
+pub fn renderer(size: u32) -> Result<Arc<Renderer>> {
+    let renderer = RendererBuilder::new().size(size, size).build().context("starting the renderer")?;
+    tracing::info!(adapter = %renderer.adapter_info(), "renderer ready");
+    Ok(Arc::new(renderer))
+}
+
+fn device_choice(kind: DeviceKind) -> DeviceChoice {
+    match kind {
+        DeviceKind::Flex => DeviceChoice::Flex,
+        DeviceKind::Wgpu => DeviceChoice::Wgpu,
+    }
+}
+
+/// The masks of every frame of a stack, `[K, C, H, W]` bytes (0/1): RGBM's extra input channels.
+fn stacked_masks(stack: &FrameStack<Vec<Mask>>) -> Vec<u8> {
+    let mut out = Vec::new();
+    for masks in stack.iter() {
+        for mask in masks {
+            mask.write_bytes(&mut out);
+        }
+    }
+    out
+}
+
+/// One training run: the DrQ-v2 `Workspace`.
+struct Workspace {
+    config: TrainConfig,
+    run_dir: PathBuf,
+    env: TaskEnv,
+    eval_env: TaskEnv,
+    masks: Box<dyn MaskSource>,
+    /// A second source for evaluation, so that evaluating mid-episode leaves the training
+    /// source's per-episode state (VLM-like tracking, an external segmenter's session) alone.
+    eval_masks: Box<dyn MaskSource>,
+    agent: Agent,
+    replay: ReplayBuffer,
+    rng: ChaCha8Rng,
+    state: LoopState,
+    started: Instant,
+    train_log: CsvLog,
+    eval_log: CsvLog,
+    ee_log: CsvLog,
+    tb: EventWriter,
+}
+
+impl Workspace {
+    fn new(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Workspace> {
+        let task = TaskSpec::get(&config.run.task)?;
+        let renderer = renderer(config.run.image_size)?;
+        let env = cde_envs::make_env(task.id, &config.env, Some(renderer.clone()))?;
+        let eval_env = cde_envs::make_env(task.id, &config.env, Some(renderer))?;
+        let masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, config.run.seed)?;
+        let eval_masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, config.run.seed ^ EVAL_SEED_OFFSET)?;
+        tracing::info!(masks = %masks.describe(), "mask source");
+        let device = device_choice(config.run.device).device()?;
+        let spec = config.run.replay_spec(task.concepts.len(), task.action_dim);
+        let (replay, report) = ReplayBuffer::open(spec, run_dir)?;
+        for skipped in &report.skipped {
+            eprintln!("warning: skipped replay file {}: {}", skipped.path.display(), skipped.reason);
+        }
+        let (agent, state) = match resume.then(|| latest_checkpoint(run_dir)).transpose()? {
+            Some(checkpoint) => {
+                let state: LoopState = serde_json::from_slice(
+                    &std::fs::read(checkpoint.join("state.json")).with_context(|| format!("reading {}/state.json", checkpoint.display()))?,
+                )
+                .with_context(|| format!("{}/state.json is corrupt", checkpoint.display()))?;
+                let agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
+                println!(
+                    "resuming {} at step {} (episode {}), replay holds {} episodes / {} transitions",
+                    run_dir.display(),
+                    state.global_step,
+                    state.global_episode,
+                    replay.num_episodes(),
+                    replay.num_transitions()
+                );
+                (agent, state)
+            }
+            None => (Agent::new(config.agent.clone(), &device, config.run.seed)?, LoopState::default()),
+        };
+        // Rows logged after the checkpoint are written again by this run: keep step counts continuous.
+        let last_frame = state.global_step * u64::from(config.run.action_repeat);
+        for file in ["train.csv", "eval.csv", "ee_positions.csv"] {
+            csvlog::truncate_after(&run_dir.join(file), last_frame)?;
+        }
+        let rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ state.global_step.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        Ok(Workspace {
+            run_dir: run_dir.to_path_buf(),
+            env,
+            eval_env,
+            masks,
+            eval_masks,
+            agent,
+            replay,
+            rng,
+            state,
+            started: Instant::now(),
+            train_log: CsvLog::open(&run_dir.join("train.csv"))?,
+            eval_log: CsvLog::open(&run_dir.join("eval.csv"))?,
+            ee_log: CsvLog::open(&run_dir.join("ee_positions.csv"))?,
+            tb: EventWriter::create(&run_dir.join("tb"))?,
+            config,
+        })
+    }
+
+    fn global_frame(&self) -> u64 {
+        self.state.global_step * u64::from(self.config.run.action_repeat)
+    }
+
+    fn total_time_s(&self) -> f64 {
+        self.state.total_time_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Env seed of training episode `episode`: distinct per run seed and per episode.
+    fn episode_seed(&self, episode: u64) -> u64 {
+        self.config.run.seed.wrapping_mul(1_000_003).wrapping_add(episode)
+    }
+
+    fn train(&mut self, stop: &AtomicBool) -> Result<Summary> {
+        let run = self.config.run.clone();
+        let num_train_steps = run.num_train_steps();
+        let progress = ProgressBar::new(num_train_steps).with_position(self.state.global_step);
+        progress.set_style(
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}<{eta_precise}] {bar:30} {pos}/{len} steps  {msg}")
+                .expect("progress template is valid"),
+        );
+        let mut episode = None;
+        let mut frames = FrameStack::<Image>::new(run.frame_stack);
+        let mut mask_frames = FrameStack::<Vec<Mask>>::new(run.frame_stack);
+        let (mut episode_reward, mut episode_success, mut episode_start) = (0.0f64, false, Instant::now());
+        let mut metrics_sum: Vec<(String, f64)> = Vec::new();
+        let mut metrics_count = 0usize;
+        let (mut updates_since, mut rate_clock, mut steps_since) = (0u64, Instant::now(), 0u64);
+        let mut interrupted = false;
+
+        while self.state.global_step < num_train_steps {
+            if stop.load(Ordering::SeqCst) {
+                interrupted = true;
+                break;
+            }
+            // Start an episode (after storing the one that ended).
+            if episode.is_none() {
+                let seed = self.episode_seed(self.state.global_episode);
+                let obs = self.env.reset(seed)?;
+                self.masks.reset(seed)?;
+                let given = self.masks.masks(&obs.rgb, &obs.masks)?;
+                episode = Some(self.replay.start_episode(FrameRecord::new(&obs.rgb, &given, obs.ee_pos))?);
+                frames.reset(obs.rgb);
+                mask_frames.reset(given);
+                (episode_reward, episode_success, episode_start) = (0.0, false, Instant::now());
+            }
+            if self.state.global_step % run.eval_every_steps() == 0 && run.num_eval_episodes > 0 {
+                self.evaluate()?;
+            }
+
+            // algorithm: act, then learn from the replay once the seed frames are in.
+            let obs_chw = frames.to_chw();
+            let masks_input = self.config.agent.method.uses_masks().then(|| stacked_masks(&mask_frames));
+            let action = self.agent.act(&obs_chw, masks_input.as_deref(), self.state.global_step, false)?;
+            if self.state.global_step >= run.num_seed_steps() && self.agent.should_update(self.state.global_step) && !self.replay.is_empty() {
+                let batch = self.replay.sample(run.batch_size, true, &mut self.rng)?;
+                let metrics = self.agent.update(&batch, self.state.global_step)?;
+                accumulate(&mut metrics_sum, metrics.iter());
+                metrics_count += 1;
+                updates_since += 1;
+            }
+
+            let step = self.env.step(&Action::new(action.clone()))?;
+            let (done, physics_blowup) = (step.done(), step.info.physics_blowup);
+            let given = self.masks.masks(&step.obs.rgb, &step.obs.masks)?;
+            let record = FrameRecord::new(&step.obs.rgb, &given, step.obs.ee_pos);
+            episode.as_mut().expect("an episode is open").push(&action, step.reward, step.terminated, record)?;
+            episode_reward += f64::from(step.reward);
+            episode_success |= step.info.success;
+            self.state.global_step += 1;
+            steps_since += 1;
+            let frame = self.global_frame() as f64;
+            let [x, y, z] = step.obs.ee_pos.map(f64::from);
+            self.ee_log.write(&[("frame".into(), frame), ("x".into(), x), ("y".into(), y), ("z".into(), z)])?;
+            frames.push(step.obs.rgb);
+            mask_frames.push(given);
+            progress.set_position(self.state.global_step);
+            if rate_clock.elapsed().as_secs_f64() > 2.0 {
+                let seconds = rate_clock.elapsed().as_secs_f64();
+                let eval = self.state.last_eval_success.map_or("–".to_owned(), |s| format!("{s:.2}"));
+                progress.set_message(format!(
+                    "{:.1} env steps/s  {:.2} updates/s  last eval success {eval}",
+                    steps_since as f64 / seconds,
+                    updates_since as f64 / seconds
+                ));
+                (rate_clock, steps_since, updates_since) = (Instant::now(), 0, 0);
+            }
+
+            if done {
+                if physics_blowup {
+                    eprintln!("warning: physics went non-finite in episode {}; the episode was cut", self.state.global_episode);
+                }
+                let stored = self.replay.finish_episode(episode.take().expect("an episode is open"))?;
+                let length = stored.num_steps() as f64;
+                self.state.global_episode += 1;
+                let mut row = vec![
+                    ("frame".to_owned(), self.global_frame() as f64),
+                    ("step".to_owned(), self.state.global_step as f64),
+                    ("episode".to_owned(), self.state.global_episode as f64),
+                    ("episode_reward".to_owned(), episode_reward),
+                    ("episode_length".to_owned(), length),
+                    ("episode_success".to_owned(), f64::from(u8::from(episode_success))),
+                    ("fps".to_owned(), length * f64::from(run.action_repeat) / episode_start.elapsed().as_secs_f64().max(1e-9)),
+                    ("total_time".to_owned(), self.total_time_s()),
+                    ("buffer_size".to_owned(), self.replay.num_transitions() as f64),
+                ];
+                row.extend(metrics_sum.iter().map(|(name, total)| (name.clone(), total / metrics_count.max(1) as f64)));
+                self.log_train(&row)?;
+                (metrics_sum, metrics_count) = (Vec::new(), 0);
+                self.checkpoint()?;
+            }
+        }
+        if !interrupted && run.num_eval_episodes > 0 {
+            self.evaluate()?;
+        }
+        self.checkpoint()?;
+        self.tb.flush()?;
+        progress.finish_and_clear();
+        Ok(Summary {
+            run_dir: self.run_dir.clone(),
+            global_step: self.state.global_step,
+            interrupted,
+            last_eval_success: self.state.last_eval_success,
+        })
+    }
+
+    fn log_train(&mut self, row: &[(String, f64)]) -> Result<()> {
+        self.train_log.write(row)?;
+        let frame = self.global_frame();
+        for (name, value) in row.iter().filter(|(n, _)| !["frame", "step", "episode"].contains(&n.as_str())) {
+            let tag = if name.starts_with("episode") || ["fps", "total_time", "buffer_size"].contains(&name.as_str()) {
+                format!("train/{name}")
+            } else {
+                format!("losses/{name}")
+            };
+            self.tb.scalar(&tag, *value as f32, frame)?;
+        }
+        Ok(())
+    }
+
+    /// `num_eval_episodes` deterministic episodes; CDE acts from its own predicted gate
+    /// (deployment mode), RGBM is given masks as in training. The first episode becomes a GIF.
+    fn evaluate(&mut self) -> Result<()> {
+        let run = self.config.run.clone();
+        let started = Instant::now();
+        let (mut rewards, mut lengths, mut successes) = (Vec::new(), Vec::new(), Vec::new());
+        let mut gif_frames = Vec::new();
+        for index in 0..run.num_eval_episodes {
+            let seed = EVAL_SEED_OFFSET + u64::from(index);
+            let obs = self.eval_env.reset(seed)?;
+            self.eval_masks.reset(seed)?;
+            let outcome = run_episode(&mut self.eval_env, &mut self.agent, self.eval_masks.as_mut(), obs, &run, self.state.global_step, index == 0)?;
+            rewards.push(outcome.reward);
+            lengths.push(outcome.length as f64);
+            successes.push(f64::from(u8::from(outcome.success)));
+            if index == 0 {
+                gif_frames = outcome.frames;
+            }
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let success_rate = mean(&successes);
+        let frame = self.global_frame();
+        self.eval_log.write(&[
+            ("frame".into(), frame as f64),
+            ("step".into(), self.state.global_step as f64),
+            ("episode".into(), self.state.global_episode as f64),
+            ("episode_reward".into(), mean(&rewards)),
+            ("episode_length".into(), mean(&lengths)),
+            ("success_rate".into(), success_rate),
+            ("total_time".into(), self.total_time_s()),
+        ])?;
+        self.tb.scalar("eval/episode_reward", mean(&rewards) as f32, frame)?;
+        self.tb.scalar("eval/success_rate", success_rate as f32, frame)?;
+        self.tb.flush()?;
+        self.state.last_eval_success = Some(success_rate);
+        if !gif_frames.is_empty() {
+            let path = self.run_dir.join("eval").join(format!("frame_{frame:09}.gif"));
+            video::write_gif(&path, &gif_frames)?;
+        }
+        println!(
+            "eval at frame {frame}: success rate {success_rate:.2} over {} episodes, mean reward {:.1} ({:.1}s)",
+            run.num_eval_episodes,
+            mean(&rewards),
+            started.elapsed().as_secs_f64()
+        );
+        Ok(())
+    }
+
+    /// Writes `checkpoints/step_N/{agent/, state.json, config.toml}` under a temporary name, renames
+    /// it into place, then points `checkpoints/latest` at it; older checkpoints beyond the newest
+    /// two are deleted. A crash at any point leaves the previous checkpoint intact.
+    fn checkpoint(&mut self) -> Result<()> {
+        let dir = self.run_dir.join(CHECKPOINT_DIR);
+        let name = format!("step_{:012}", self.state.global_step);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+        }
+        std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        self.agent.save(tmp.join("agent"))?;
+        let mut state = self.state;
+        state.total_time_s = self.total_time_s();
+        write_atomic(&tmp.join("state.json"), &serde_json::to_vec_pretty(&state)?)?;
+        write_atomic(&tmp.join("config.toml"), self.config.to_toml()?.as_bytes())?;
+        let target = dir.join(&name);
+        if target.exists() {
+            std::fs::remove_dir_all(&target).with_context(|| format!("removing {}", target.display()))?;
+        }
+        std::fs::rename(&tmp, &target).with_context(|| format!("renaming {} to {}", tmp.display(), target.display()))?;
+        write_atomic(&dir.join(LATEST_FILE), name.as_bytes())?;
+        let mut old: Vec<PathBuf> = std::fs::read_dir(&dir)?
+            .filter_map(|entry| entry.ok().map(|e| e.path()))
+            .filter(|p| p.is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("step_")))
+            .collect();
+        old.sort();
+        for stale in old.iter().rev().skip(CHECKPOINTS_KEPT) {
+            std::fs::remove_dir_all(stale).with_context(|| format!("removing old checkpoint {}", stale.display()))?;
+        }
+        Ok(())
+    }
+}
+
+/// What one evaluation episode gave.
+pub struct EpisodeOutcome {
+    /// Sum of rewards.
+    pub reward: f64,
+    /// Steps.
+    pub length: u64,
+    /// Whether the success test held at some step.
+    pub success: bool,
+    /// Recorded GIF panels (when asked for).
+    pub frames: Vec<video::Panel>,
+}
+
+/// Runs one deterministic episode from `obs`. Masks are given to the agent only where its method
+/// reads them as input (RGBM); CDE decides visibility from its own decoder.
+pub fn run_episode(
+    env: &mut TaskEnv,
+    agent: &mut Agent,
+    masks: &mut dyn MaskSource,
+    mut obs: Observation,
+    run: &cde_core::RunConfig,
+    step: u64,
+    record: bool,
+) -> Result<EpisodeOutcome> {
+    let needs_masks = agent.config().method.components().mask_input;
+    let mut frames = FrameStack::<Image>::new(run.frame_stack);
+    let mut mask_frames = FrameStack::<Vec<Mask>>::new(run.frame_stack);
+    let mut given = masks.masks(&obs.rgb, &obs.masks)?;
+    frames.reset(obs.rgb.clone());
+    mask_frames.reset(given.clone());
+    let mut outcome = EpisodeOutcome { reward: 0.0, length: 0, success: obs.success, frames: Vec::new() };
+    let has_decoder = agent.config().method.components().positive_embedding;
+    loop {
+        let obs_chw = frames.to_chw();
+        if record {
+            let predicted = if has_decoder { agent.predicted_masks(&obs_chw, 1)?.remove(0) } else { Vec::new() };
+            outcome.frames.push(video::Panel { rgb: obs.rgb.clone(), given: given.clone(), predicted });
+        }
+        let masks_input = needs_masks.then(|| stacked_masks(&mask_frames));
+        let action = agent.act(&obs_chw, masks_input.as_deref(), step, true)?;
+        let result = env.step(&Action::new(action))?;
+        outcome.reward += f64::from(result.reward);
+        outcome.length += 1;
+        outcome.success |= result.info.success;
+        given = masks.masks(&result.obs.rgb, &result.obs.masks)?;
+        frames.push(result.obs.rgb.clone());
+        mask_frames.push(given.clone());
+        let done = result.done();
+        obs = result.obs;
+        if done {
+            return Ok(outcome);
+        }
+    }
+}
+
+fn accumulate<'a>(sum: &mut Vec<(String, f64)>, metrics: impl Iterator<Item = (&'a str, f64)>) {
+    for (name, value) in metrics {
+        match sum.iter_mut().find(|(n, _)| n == name) {
+            Some((_, total)) => *total += value,
+            None => sum.push((name.to_owned(), value)),
+        }
+    }
+}
+
+/// The checkpoint `checkpoints/latest` names in `run_dir`.
+pub fn latest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
+    let latest = run_dir.join(CHECKPOINT_DIR).join(LATEST_FILE);
+    let name = std::fs::read_to_string(&latest)
+        .with_context(|| format!("{} has no checkpoint yet ({} is missing)", run_dir.display(), latest.display()))?;
+    let dir = run_dir.join(CHECKPOINT_DIR).join(name.trim());
+    anyhow::ensure!(dir.is_dir(), "{} names {}, which does not exist", latest.display(), dir.display());
+    Ok(dir)
+}
+
+/// Trains with `config` in `run_dir` (a new run: `config.toml` is written first) or resumes the
+/// run there. Ctrl-C checkpoints and returns early.
+pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summary> {
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    if !resume {
+        write_atomic(&run_dir.join("config.toml"), config.to_toml()?.as_bytes())?;
+    }
+    println!("run directory: {}", run_dir.display());
+    println!("{}", config.to_toml()?);
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while the checkpoint is written kills the process as usual.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupted: writing a checkpoint, then exiting (Ctrl-C again to abort)");
+        });
+    }
+    let mut workspace = Workspace::new(config, run_dir, resume)?;
+    let summary = workspace.train(&stop)?;
+    if summary.interrupted {
+        println!("stopped at step {}; resume with `cargo xtask train --resume {}`", summary.global_step, run_dir.display());
+    }
+    Ok(summary)
+}
+
+/// `xtask eval`: loads a checkpoint and evaluates it in deployment mode (no mask source unless
+/// the method reads masks as input), writing a GIF of the first episode.
+pub fn eval(checkpoint: &Path, episodes: u32, seed: u64, out: Option<&Path>) -> Result<f64> {
+    let checkpoint = if checkpoint.join("agent").is_dir() { checkpoint.to_path_buf() } else { latest_checkpoint(checkpoint)? };
+    let config = TrainConfig::load(&checkpoint.join("config.toml"))?;
+    let task = TaskSpec::get(&config.run.task)?;
+    let device = device_choice(config.run.device).device()?;
+    let mut agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
+    let mut env = cde_envs::make_env(task.id, &config.env, Some(renderer(config.run.image_size)?))?;
+    let mut masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, seed)?;
+    let mut successes = 0u32;
+    for index in 0..episodes {
+        let episode_seed = EVAL_SEED_OFFSET + seed.wrapping_mul(1_000_003) + u64::from(index);
+        let obs = env.reset(episode_seed)?;
+        masks.reset(episode_seed)?;
+        let outcome = run_episode(&mut env, &mut agent, masks.as_mut(), obs, &config.run, u64::MAX, index == 0 && out.is_some())?;
+        successes += u32::from(outcome.success);
+        println!("episode {index}: reward {:.1}, length {}, success {}", outcome.reward, outcome.length, outcome.success);
+        if let (Some(out), false) = (out, outcome.frames.is_empty()) {
+            let path = out.join("eval_episode_0.gif");
+            video::write_gif(&path, &outcome.frames)?;
+            println!("wrote {}", path.display());
+        }
+    }
+    let rate = f64::from(successes) / f64::from(episodes.max(1));
+    println!("success rate {rate:.2} over {episodes} episodes ({})", checkpoint.display());
+    Ok(rate)
+}
