@@ -1,0 +1,9 @@
+//! Integration tests of cde-agents through its public API only.
+
+mod checkpoint;
+mod common;
+mod determinism;
+mod dot_env;
+mod learning;
+mod shapes;
+mod wgpu;
