@@ -146,10 +146,14 @@ impl Workspace {
             }
             None => (Agent::new(config.agent.clone(), &device, config.run.seed)?, LoopState::default()),
         };
-        // Rows logged after the checkpoint are written again by this run: keep step counts continuous.
+        // Rows logged after the checkpoint are written again by this run, so step counts stay
+        // continuous. Train rows and positions up to the checkpoint's frame were written before it;
+        // an evaluation at that frame ran after it (it opens the next step) and is redone.
         let last_frame = state.global_step * u64::from(config.run.action_repeat);
-        for file in ["train.csv", "eval.csv", "ee_positions.csv"] {
-            csvlog::truncate_after(&run_dir.join(file), last_frame)?;
+        csvlog::truncate_after(&run_dir.join("train.csv"), last_frame)?;
+        csvlog::truncate_after(&run_dir.join("ee_positions.csv"), last_frame)?;
+        if last_frame > 0 {
+            csvlog::truncate_after(&run_dir.join("eval.csv"), last_frame - 1)?;
         }
         let rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ state.global_step.wrapping_mul(0x9e37_79b9_7f4a_7c15));
         Ok(Workspace {

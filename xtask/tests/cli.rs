@@ -1,0 +1,181 @@
+//! The front door, driven as a researcher drives it: the `xtask` binary in child processes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn xtask() -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_xtask"));
+    command.env("RUST_LOG", "warn");
+    command
+}
+
+fn run(args: &[&str]) -> Output {
+    xtask().args(args).output().expect("the xtask binary runs")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+/// A run small enough for CI that still goes through every phase: random seed steps, updates,
+/// episode ends (replay files, checkpoints), evaluations (eval.csv, GIFs).
+const TINY: &[&str] = &[
+    "--preset",
+    "quick",
+    "run.num_train_frames=120",
+    "run.num_seed_frames=40",
+    "run.num_expl_steps=40",
+    "run.eval_every_frames=60",
+    "run.num_eval_episodes=1",
+    "run.batch_size=4",
+    "env.episode_steps=30",
+];
+
+fn read_column(path: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let index = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{} has no `{name}`: {header:?}", path.display()));
+    lines.map(|line| line.split(',').nth(index).unwrap().parse().unwrap_or(f64::NAN)).collect()
+}
+
+fn episode_files(run_dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.join("replay"))
+        .map(|entries| entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "bin")).collect())
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+#[test]
+fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
+    let output = run(&["train", "--task", "kettle"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("valid tasks are: microwave, knob, switch, cabinet, lift"), "{}", stderr(&output));
+
+    let output = run(&["train", "--method", "ppo"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("valid methods are"), "{}", stderr(&output));
+
+    let output = run(&["train", "run.batch_size=0"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("batch_size"), "{}", stderr(&output));
+
+    let output = run(&["train", "agent.no_such_knob=1"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("no_such_knob"), "{}", stderr(&output));
+
+    let output = run(&["eval", "/nonexistent/run"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("/nonexistent/run"), "{}", stderr(&output));
+
+    let help = run(&["train", "--help"]);
+    let help = String::from_utf8_lossy(&help.stdout);
+    for flag in ["--preset", "--task", "--method", "--masks", "--device", "--steps", "--seed", "--batch-size", "--run-dir", "--resume"] {
+        assert!(help.contains(flag), "--help does not document {flag}");
+    }
+}
+
+#[test]
+fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let mut args = vec!["train", "--run-dir", run_dir.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    let output = run(&args);
+    assert!(output.status.success(), "train failed:\n{}", stderr(&output));
+
+    for file in ["config.toml", "train.csv", "eval.csv", "ee_positions.csv", "checkpoints/latest"] {
+        assert!(run_dir.join(file).is_file(), "{file} is missing");
+    }
+    let config = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(config.contains("[run]") && config.contains("[agent]") && config.contains("[env]"));
+    // 120 steps of 30-step episodes: 4 episode files, 4 train rows with DrQ-v2's columns.
+    assert_eq!(episode_files(&run_dir).len(), 4);
+    assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0, 60.0, 90.0, 120.0]);
+    let critic_loss = read_column(&run_dir.join("train.csv"), "critic_loss");
+    assert!(critic_loss[3].is_finite(), "updates ran and were logged: {critic_loss:?}");
+    // Evaluations at frames 0, 60 and the end.
+    assert_eq!(read_column(&run_dir.join("eval.csv"), "frame"), [0.0, 60.0, 120.0]);
+    assert!(read_column(&run_dir.join("eval.csv"), "success_rate").iter().all(|r| (0.0..=1.0).contains(r)));
+    let gifs = std::fs::read_dir(run_dir.join("eval")).unwrap().count();
+    assert_eq!(gifs, 3, "one GIF per evaluation");
+    let tb = std::fs::read_dir(run_dir.join("tb")).unwrap().next().unwrap().unwrap().path();
+    assert!(std::fs::metadata(tb).unwrap().len() > 100, "TensorBoard events were written");
+    assert_eq!(read_column(&run_dir.join("ee_positions.csv"), "frame").len(), 120);
+
+    // Deployment: the checkpoint acts without any mask source.
+    let output = run(&["eval", run_dir.to_str().unwrap(), "--episodes", "1", "--out", dir.path().join("eval").to_str().unwrap()]);
+    assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
+    assert!(String::from_utf8_lossy(&output.stdout).contains("success rate"));
+    assert!(dir.path().join("eval/eval_episode_0.gif").is_file());
+
+    // Figures.
+    let figures = dir.path().join("figures");
+    let output = run(&["plot", run_dir.to_str().unwrap(), "--out", figures.to_str().unwrap()]);
+    assert!(output.status.success(), "plot failed:\n{}", stderr(&output));
+    for file in ["success_rate.png", "success_rate.svg", "heatmap_run.png"] {
+        assert!(figures.join(file).is_file(), "{file} is missing");
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_without_losing_finished_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let mut args = vec!["train", "--run-dir", run_dir.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(&["run.num_train_frames=300", "run.eval_every_frames=100000"]);
+    let mut child = xtask().args(&args).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+
+    // Kill it (SIGKILL: no chance to clean up) once two episodes are on disk and checkpointed.
+    let deadline = Instant::now() + Duration::from_secs(600);
+    loop {
+        assert!(Instant::now() < deadline, "the run never finished two episodes");
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before it was killed");
+        if episode_files(&run_dir).len() >= 2 && run_dir.join("checkpoints/latest").exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = episode_files(&run_dir);
+
+    let output = run(&["train", "--resume", run_dir.to_str().unwrap()]);
+    assert!(output.status.success(), "resume failed:\n{}", stderr(&output));
+    let after = episode_files(&run_dir);
+    for file in &before {
+        assert!(after.contains(file), "{} was lost", file.display());
+    }
+    // Step counts continue where the checkpoint left off: one row per 30-step episode.
+    let frames = read_column(&run_dir.join("train.csv"), "frame");
+    let expected: Vec<f64> = (1..=frames.len()).map(|i| 30.0 * i as f64).collect();
+    assert_eq!(frames, expected, "train.csv frames are continuous");
+    assert_eq!(*frames.last().unwrap(), 300.0);
+    let state = std::fs::read_to_string(
+        run_dir.join("checkpoints").join(std::fs::read_to_string(run_dir.join("checkpoints/latest")).unwrap().trim()).join("state.json"),
+    )
+    .unwrap();
+    assert!(state.contains("\"global_step\": 300"), "{state}");
+    // The final checkpoint loads and acts.
+    let output = run(&["eval", run_dir.to_str().unwrap(), "--episodes", "1"]);
+    assert!(output.status.success(), "eval of the resumed run failed:\n{}", stderr(&output));
+}
+
+#[test]
+fn sweep_writes_a_manifest_and_a_valid_slurm_array() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sweep");
+    let output = run(&[
+        "sweep", "--tasks", "microwave,lift", "--methods", "cde,rgb", "--masks", "gt,noise:0.25", "--seeds", "0,1", "--out",
+        out.to_str().unwrap(), "--slurm",
+    ]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let manifest = std::fs::read_to_string(out.join("manifest.jsonl")).unwrap();
+    assert_eq!(manifest.lines().count(), 16);
+    let script = std::fs::read_to_string(out.join("sweep.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --array=0-15"));
+    assert!(Command::new("bash").arg("-n").arg(out.join("sweep.sbatch")).status().unwrap().success());
+}
