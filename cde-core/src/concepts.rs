@@ -60,13 +60,17 @@ pub enum ConceptError {
         var: String,
     },
     /// An `https://` URL while this build has no TLS.
-    #[error("`{url}` needs TLS, which this build of cde-core lacks; rebuild with `--features cde-core/https` or use an http:// endpoint")]
+    #[error(
+        "`{url}` needs TLS, which this build of cde-core lacks; rebuild with `--features cde-core/https` or use an http:// endpoint"
+    )]
     HttpsDisabled {
         /// The URL.
         url: String,
     },
     /// Every attempt timed out.
-    #[error("LLM request to {url} timed out after {timeout_s:.1} s, {attempts} attempt(s); raise `timeout_s` or check the server")]
+    #[error(
+        "LLM request to {url} timed out after {timeout_s:.1} s, {attempts} attempt(s); raise `timeout_s` or check the server"
+    )]
     Timeout {
         /// The endpoint.
         url: String,
@@ -229,11 +233,14 @@ pub struct LlmClient {
 impl LlmClient {
     /// A client for `config` (no request is made yet).
     pub fn new(config: LlmConfig) -> LlmClient {
-        let agent: ureq::Agent = ureq::Agent::config_builder()
+        let mut builder = ureq::Agent::config_builder()
             .timeout_global(Some(Duration::from_secs_f64(config.timeout_s.max(0.001))))
-            .http_status_as_error(false)
-            .build()
-            .into();
+            .http_status_as_error(false);
+        if is_loopback_url(&config.url) {
+            // No proxy can reach this machine's loopback server; ignore `HTTP_PROXY` for it.
+            builder = builder.proxy(None);
+        }
+        let agent: ureq::Agent = builder.build().into();
         LlmClient { config, agent }
     }
 
@@ -261,8 +268,11 @@ impl LlmClient {
             attempt += 1;
             let retryable = match self.post(&url, key.as_deref(), &body) {
                 Ok((status, text)) if (200..300).contains(&status) => {
-                    let reply = chat_content(&text)
-                        .map_err(|reason| ConceptError::MalformedReply { url: url.clone(), reason, excerpt: excerpt(&text) })?;
+                    let reply = chat_content(&text).map_err(|reason| ConceptError::MalformedReply {
+                        url: url.clone(),
+                        reason,
+                        excerpt: excerpt(&text),
+                    })?;
                     let concepts = parse_python_list(&reply).map_err(|reason| ConceptError::MalformedReply {
                         url: url.clone(),
                         reason,
@@ -271,22 +281,25 @@ impl LlmClient {
                     return Ok(LlmAnswer { model: self.config.model.clone(), url, prompt, reply, concepts });
                 }
                 Ok((status, text)) => {
-                    let error = ConceptError::Status { url: url.clone(), status, attempts: attempt, body: excerpt(&text) };
+                    let error =
+                        ConceptError::Status { url: url.clone(), status, attempts: attempt, body: excerpt(&text) };
                     if status != 429 && status < 500 {
                         return Err(error);
                     }
                     error
                 }
-                Err(ureq::Error::Timeout(_)) => ConceptError::Timeout {
-                    url: url.clone(),
-                    attempts: attempt,
-                    timeout_s: self.config.timeout_s,
-                },
+                Err(ureq::Error::Timeout(_)) => {
+                    ConceptError::Timeout { url: url.clone(), attempts: attempt, timeout_s: self.config.timeout_s }
+                }
                 Err(err @ (ureq::Error::Io(_) | ureq::Error::ConnectionFailed | ureq::Error::HostNotFound)) => {
                     ConceptError::Transport { url: url.clone(), attempts: attempt, message: err.to_string() }
                 }
                 Err(err) => {
-                    return Err(ConceptError::Transport { url: url.clone(), attempts: attempt, message: err.to_string() });
+                    return Err(ConceptError::Transport {
+                        url: url.clone(),
+                        attempts: attempt,
+                        message: err.to_string(),
+                    });
                 }
             };
             if attempt >= attempts {
@@ -308,6 +321,20 @@ impl LlmClient {
         let text = response.body_mut().read_to_string()?;
         Ok((status, text))
     }
+}
+
+/// Whether `url`'s host is this machine (`localhost`, `127.x.x.x`, `[::1]`).
+fn is_loopback_url(url: &str) -> bool {
+    let rest = url.split_once("://").map_or(url, |(_, rest)| rest);
+    let authority = rest.split('/').next().unwrap_or_default();
+    let host = authority.rsplit_once('@').map_or(authority, |(_, host)| host);
+    let host = if let Some(bracketed) = host.strip_prefix('[') {
+        bracketed.split(']').next().unwrap_or_default()
+    } else {
+        host.split(':').next().unwrap_or_default()
+    };
+    host.eq_ignore_ascii_case("localhost")
+        || host.parse::<std::net::IpAddr>().is_ok_and(|address| address.is_loopback())
 }
 
 fn excerpt(text: &str) -> String {
@@ -393,11 +420,71 @@ pub fn parse_python_list(text: &str) -> Result<Vec<String>, String> {
 }
 
 const VERBS: &[&str] = &[
-    "open", "close", "shut", "turn", "twist", "rotate", "flip", "switch", "toggle", "lift", "raise", "lower", "pick",
-    "grab", "grasp", "hold", "take", "put", "place", "set", "move", "push", "pull", "slide", "press", "drag", "drop",
-    "insert", "remove", "stack", "pour", "wipe", "reach", "go", "get", "bring", "carry", "unlock", "lock", "activate",
-    "deactivate", "start", "stop", "use", "touch", "tap", "hit", "throw", "fold", "unfold", "hang", "fill", "cut",
-    "poke", "knock", "find", "locate", "approach", "align", "adjust", "ignite", "light", "fetch", "release", "empty",
+    "open",
+    "close",
+    "shut",
+    "turn",
+    "twist",
+    "rotate",
+    "flip",
+    "switch",
+    "toggle",
+    "lift",
+    "raise",
+    "lower",
+    "pick",
+    "grab",
+    "grasp",
+    "hold",
+    "take",
+    "put",
+    "place",
+    "set",
+    "move",
+    "push",
+    "pull",
+    "slide",
+    "press",
+    "drag",
+    "drop",
+    "insert",
+    "remove",
+    "stack",
+    "pour",
+    "wipe",
+    "reach",
+    "go",
+    "get",
+    "bring",
+    "carry",
+    "unlock",
+    "lock",
+    "activate",
+    "deactivate",
+    "start",
+    "stop",
+    "use",
+    "touch",
+    "tap",
+    "hit",
+    "throw",
+    "fold",
+    "unfold",
+    "hang",
+    "fill",
+    "cut",
+    "poke",
+    "knock",
+    "find",
+    "locate",
+    "approach",
+    "align",
+    "adjust",
+    "ignite",
+    "light",
+    "fetch",
+    "release",
+    "empty",
 ];
 const PARTICLES: &[&str] = &["up", "down", "on", "off", "out", "over", "away", "back", "around"];
 const DETERMINERS: &[&str] =
@@ -410,8 +497,29 @@ const PREPOSITIONS: &[&str] = &[
 const PRONOUNS: &[&str] = &["it", "them", "this", "that", "one", "itself"];
 /// Phrase heads that name a place or direction, not an object.
 const NON_OBJECTS: &[&str] = &[
-    "left", "right", "up", "down", "side", "way", "position", "degrees", "degree", "angle", "top", "bottom", "front",
-    "back", "end", "direction", "state", "goal", "target", "place", "location", "clockwise", "counterclockwise",
+    "left",
+    "right",
+    "up",
+    "down",
+    "side",
+    "way",
+    "position",
+    "degrees",
+    "degree",
+    "angle",
+    "top",
+    "bottom",
+    "front",
+    "back",
+    "end",
+    "direction",
+    "state",
+    "goal",
+    "target",
+    "place",
+    "location",
+    "clockwise",
+    "counterclockwise",
 ];
 
 /// Reads object phrases out of an instruction: clauses split at punctuation, `and` and `then`;
@@ -425,10 +533,7 @@ pub fn extract_object_phrases(text: &str) -> Result<Vec<String>, ConceptError> {
     let lowered = text.to_lowercase();
     let cleaned: String =
         lowered.chars().map(|c| if c.is_alphanumeric() || c == '-' || c == '\'' { c } else { ' ' }).collect();
-    let clause_breaks: String = lowered
-        .chars()
-        .map(|c| if ".,;:!?()\"\n".contains(c) { '|' } else { ' ' })
-        .collect();
+    let clause_breaks: String = lowered.chars().map(|c| if ".,;:!?()\"\n".contains(c) { '|' } else { ' ' }).collect();
     // Re-join words with clause markers where the original had punctuation.
     let mut tokens: Vec<String> = Vec::new();
     let mut word = String::new();
@@ -700,6 +805,16 @@ mod tests {
     }
 
     #[test]
+    fn loopback_urls_are_recognised() {
+        for url in ["http://127.0.0.1:8000/v1", "http://localhost/v1", "http://[::1]:9/v1", "http://u:p@127.0.0.2:1"] {
+            assert!(is_loopback_url(url), "{url}");
+        }
+        for url in ["http://10.0.0.1:8000/v1", "https://api.openai.com/v1", "http://localhost.example.com/"] {
+            assert!(!is_loopback_url(url), "{url}");
+        }
+    }
+
+    #[test]
     fn endpoints_gain_the_chat_completions_path_once() {
         let mut config = LlmConfig { url: "http://localhost:1/v1/".into(), ..LlmConfig::default() };
         assert_eq!(config.endpoint(), "http://localhost:1/v1/chat/completions");
@@ -713,10 +828,8 @@ mod tests {
             let client = LlmClient::new(LlmConfig { url: "https://api.openai.com/v1".into(), ..LlmConfig::default() });
             assert!(matches!(client.ask("x"), Err(ConceptError::HttpsDisabled { .. })));
         }
-        let client = LlmClient::new(LlmConfig {
-            api_key_env: Some("CDE_TEST_SURELY_UNSET_KEY".into()),
-            ..LlmConfig::default()
-        });
+        let client =
+            LlmClient::new(LlmConfig { api_key_env: Some("CDE_TEST_SURELY_UNSET_KEY".into()), ..LlmConfig::default() });
         let err = client.ask("x").unwrap_err();
         assert!(err.to_string().contains("`CDE_TEST_SURELY_UNSET_KEY` is not set"), "{err}");
     }

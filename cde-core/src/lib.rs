@@ -55,3 +55,17 @@ pub use replay::{
     ReplayError, ReplaySpec, Shift, SkippedFile, StoredEpisode, shift_plane,
 };
 pub use schedule::{Schedule, ScheduleError};
+
+mod concepts;
+mod mask_sources;
+
+pub use concepts::{
+    CONCEPT_CACHE_FILE, ConceptError, ConceptExtractor, ConceptSource, LlmAnswer, LlmClient, LlmConfig, concept_prompt,
+    extract_object_phrases, parse_python_list,
+};
+pub use mask_sources::{
+    ConceptIou, ExternalConfig, ExternalMaskSource, GroundTruthMasks, IouReport, LabelledFrame, MaskSpec,
+    PAPER_VISIBILITY_THRESHOLD_PX, PAPER_VLM_IOU, PROTOCOL_VERSION, PartShape, RecordedEpisode, ScenePart,
+    SyntheticEpisodes, SyntheticNoise, SyntheticScene, VlmCalibration, VlmErrorProfile, VlmLike, VlmPreset,
+    calibrate_vlm_severity, format_iou_table, iou_report, mask_source_from_spec, paper_vlm_iou, split_command_line,
+};

@@ -269,10 +269,15 @@ struct Sidecar {
     child: Child,
     requests: Option<Sender<Vec<u8>>>,
     replies: Receiver<std::io::Result<Message>>,
+    /// Closed when the stderr reader has seen the end of the sidecar's stderr.
+    stderr_done: Receiver<()>,
 }
 
 impl Sidecar {
-    fn start(config: &ExternalConfig, stderr_tail: &Arc<Mutex<VecDeque<String>>>) -> std::result::Result<Sidecar, Failure> {
+    fn start(
+        config: &ExternalConfig,
+        stderr_tail: &Arc<Mutex<VecDeque<String>>>,
+    ) -> std::result::Result<Sidecar, Failure> {
         let mut child = Command::new(&config.program)
             .args(&config.args)
             .stdin(Stdio::piped())
@@ -309,7 +314,9 @@ impl Sidecar {
             }
         });
         let tail = Arc::clone(stderr_tail);
+        let (stderr_done_tx, stderr_done) = mpsc::channel::<()>();
         thread::spawn(move || {
+            let _done = stderr_done_tx; // dropped, and so signalled, when the loop ends
             for line in BufReader::new(stderr).lines() {
                 let Ok(line) = line else { break };
                 tracing::debug!(target: "cde_core::mask_sources::external", "sidecar: {line}");
@@ -321,7 +328,7 @@ impl Sidecar {
             }
         });
 
-        let mut sidecar = Sidecar { child, requests: Some(request_tx), replies: reply_rx };
+        let mut sidecar = Sidecar { child, requests: Some(request_tx), replies: reply_rx, stderr_done };
         match sidecar.replies.recv_timeout(config.startup_timeout) {
             Ok(Ok(message)) if message.tag == TAG_HELLO => {
                 let version = <[u8; 4]>::try_from(message.payload.as_slice()).map(u32::from_le_bytes);
@@ -330,13 +337,18 @@ impl Sidecar {
                     Ok(other) => Err(Failure::Fatal(format!(
                         "sidecar speaks protocol version {other}, this client speaks {PROTOCOL_VERSION}"
                     ))),
-                    Err(_) => Err(Failure::Retry(format!("HELO payload has {} bytes, expected 4", message.payload.len()))),
+                    Err(_) => {
+                        Err(Failure::Retry(format!("HELO payload has {} bytes, expected 4", message.payload.len())))
+                    }
                 }
             }
             Ok(Ok(message)) => Err(Failure::Retry(format!(
                 "sidecar greeted with `{}` instead of `HELO`: is this a CDE mask sidecar?",
                 tag_text(&message.tag)
             ))),
+            Ok(Err(err)) if err.kind() == std::io::ErrorKind::InvalidData => {
+                Err(Failure::Retry(format!("the sidecar's first output is not a `HELO` message: {err}")))
+            }
             Ok(Err(err)) => Err(Failure::Retry(format!("sidecar {} before greeting ({err})", sidecar.exit_status()))),
             Err(_) => Err(Failure::Retry(format!(
                 "sidecar sent no `HELO` within {:.1} s",
@@ -357,6 +369,7 @@ impl Sidecar {
         }
     }
 
+    /// Kills the process at once (dropping it then collects its last stderr lines).
     fn kill(mut self) {
         self.requests = None;
         let _ = self.child.kill();
@@ -369,14 +382,19 @@ impl Drop for Sidecar {
         // Closing stdin asks the sidecar to exit; kill it if it has not within a second.
         self.requests = None;
         let deadline = Instant::now() + Duration::from_secs(1);
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
+        let exited = loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break true,
+                Ok(None) if Instant::now() < deadline => thread::sleep(Duration::from_millis(10)),
+                _ => break false,
             }
-            thread::sleep(Duration::from_millis(10));
+        };
+        if !exited {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
         }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        // Give its last stderr lines a moment to arrive, so an error that follows can quote them.
+        let _ = self.stderr_done.recv_timeout(Duration::from_millis(500));
     }
 }
 
@@ -440,10 +458,9 @@ impl ExternalMaskSource {
                 decode_masks(&message.payload, self.concepts.len(), rgb.width(), rgb.height())
                     .map_err(|why| Failure::Retry(format!("malformed reply: {why}")))
             }
-            Ok(Ok(message)) if message.tag == TAG_FAIL => Err(Failure::Fatal(format!(
-                "sidecar reported: {}",
-                String::from_utf8_lossy(&message.payload)
-            ))),
+            Ok(Ok(message)) if message.tag == TAG_FAIL => {
+                Err(Failure::Fatal(format!("sidecar reported: {}", String::from_utf8_lossy(&message.payload))))
+            }
             Ok(Ok(message)) => Err(Failure::Retry(format!(
                 "malformed reply: unexpected message `{}` (expected `MASK` or `FAIL`)",
                 tag_text(&message.tag)

@@ -97,12 +97,7 @@ impl MaskSpec {
     }
 
     /// Like [`MaskSpec::build`], with concept names from elsewhere (e.g. an LLM's answer).
-    pub fn build_for_concepts(
-        &self,
-        task: &TaskSpec,
-        concepts: &[String],
-        seed: u64,
-    ) -> Result<Box<dyn MaskSource>> {
+    pub fn build_for_concepts(&self, task: &TaskSpec, concepts: &[String], seed: u64) -> Result<Box<dyn MaskSource>> {
         let seed = mix_seed(seed, MASK_SOURCE_STREAM);
         Ok(match self {
             MaskSpec::GroundTruth => Box::new(GroundTruthMasks::new()),
@@ -278,10 +273,7 @@ mod tests {
     fn builds_every_kind_with_a_describing_name() {
         let task = TaskSpec::get("knob").unwrap();
         assert_eq!(mask_source_from_spec("gt", task, 1).unwrap().describe(), "gt");
-        assert_eq!(
-            mask_source_from_spec("noise:0.1", task, 1).unwrap().describe(),
-            "noise(q=0.100, accuracy=0.900)"
-        );
+        assert_eq!(mask_source_from_spec("noise:0.1", task, 1).unwrap().describe(), "noise(q=0.100, accuracy=0.900)");
         assert!(mask_source_from_spec("vlm", task, 1).unwrap().describe().starts_with("vlm(preset=knob"));
         assert!(mask_source_from_spec("vlm:lift", task, 1).unwrap().describe().starts_with("vlm(preset=lift"));
         let external = mask_source_from_spec("external:python3 sidecar.py", task, 1).unwrap();

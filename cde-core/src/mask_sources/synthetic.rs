@@ -147,7 +147,7 @@ impl SyntheticScene {
             neighbours,
             target,
             pixel_noise: 4,
-            max_pan_px_per_frame: 1.5,
+            max_pan_px_per_frame: 3.0,
             max_zoom_per_frame: 0.02,
         })
     }

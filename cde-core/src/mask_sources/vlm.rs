@@ -27,8 +27,9 @@
 //! [`VlmErrorProfile`] holds these rates at severity 1; a preset scales all of them by one number,
 //! the severity in `[0, 1]` (0 = ground truth), which [`calibrate_vlm_severity`] fits by bisection
 //! so that the mean IoU against ground truth over frames with the object in view matches a
-//! target. Random draws are made in a fixed pattern per frame, so two severities see the same
-//! random numbers and the IoU falls monotonically with severity.
+//! target. Random draws are made in a fixed pattern per episode and per frame, so two severities
+//! see the same random numbers and the IoU falls with severity (up to the steps that rounding the
+//! boundary radius makes), which is what the bisection needs.
 //!
 //! # Calibration (read this before trusting a preset)
 //!
@@ -154,18 +155,27 @@ impl VlmPreset {
         let (profile, severity) = match task.id {
             "microwave" => (
                 VlmErrorProfile { miss: 0.2, wrong_object: 0.1, oversegment: 0.7, region_max_area_ratio: 30.0, ..base },
-                0.8,
+                0.6299,
             ),
-            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 0.99),
+            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 0.9844),
             "switch" => (
-                VlmErrorProfile { miss: 0.25, wrong_object: 0.15, oversegment: 0.3, region_max_area_ratio: 6.0, ..base },
-                0.4,
+                VlmErrorProfile {
+                    miss: 0.25,
+                    wrong_object: 0.15,
+                    oversegment: 0.3,
+                    region_max_area_ratio: 6.0,
+                    ..base
+                },
+                0.3262,
             ),
             "cabinet" => (
                 VlmErrorProfile { miss: 0.1, wrong_object: 0.3, oversegment: 0.6, region_max_area_ratio: 20.0, ..base },
-                0.8,
+                0.7930,
             ),
-            _ => (VlmErrorProfile { miss: 0.3, wrong_object: 0.2, oversegment: 0.2, ..base }, 0.1),
+            _ => (
+                VlmErrorProfile { miss: 0.1, wrong_object: 0.05, oversegment: 0.05, drift_px_per_frame: 0.5, ..base },
+                0.25,
+            ),
         };
         let paper_iou = paper_vlm_iou(task.id).expect("every registered task is in the paper's IoU table");
         Ok(VlmPreset { task: task.id, profile, severity, paper_iou })
@@ -315,13 +325,14 @@ impl VlmLike {
                 grid.union(&region)
             }
             (Identity::WrongObject, Some(centre)) => {
-                let offset = *track.seed_offset.get_or_insert_with(|| {
-                    wrong_seed_offset(&grid, centre, track.direction, track.distance_scale)
-                });
+                let offset = *track
+                    .seed_offset
+                    .get_or_insert_with(|| wrong_seed_offset(&grid, centre, track.direction, track.distance_scale));
                 let seed = (centre.0 + offset.0, centre.1 + offset.1);
                 let area = grid.count() as f64;
                 (track.last_seed, track.last_area) = (Some(seed), area);
-                let region = flood_fill(rgb, seed, effective.colour_tolerance, &grid, region_cap(effective, area, &grid));
+                let region =
+                    flood_fill(rgb, seed, effective.colour_tolerance, &grid, region_cap(effective, area, &grid));
                 if (region.count() as f64) < (area / 4.0).max(3.0) {
                     grid.shifted(offset.0.round() as i32, offset.1.round() as i32)
                 } else {
@@ -542,7 +553,11 @@ impl Grid {
     }
 
     fn from_mask(mask: &Mask) -> Grid {
-        Grid { width: mask.width(), height: mask.height(), cells: mask.to_bytes().into_iter().map(|b| b != 0).collect() }
+        Grid {
+            width: mask.width(),
+            height: mask.height(),
+            cells: mask.to_bytes().into_iter().map(|b| b != 0).collect(),
+        }
     }
 
     fn to_mask(&self) -> Mask {
@@ -721,7 +736,13 @@ mod tests {
         let handle = Mask::from_fn(size, size, |x, y| (16..19).contains(&x) && (8..17).contains(&y));
         for y in 0..size {
             for x in 0..size {
-                let colour = if handle.get(x, y) { [220, 220, 220] } else if door.get(x, y) { [40, 40, 40] } else { [128, 128, 128] };
+                let colour = if handle.get(x, y) {
+                    [220, 220, 220]
+                } else if door.get(x, y) {
+                    [40, 40, 40]
+                } else {
+                    [128, 128, 128]
+                };
                 rgb.pixel_mut(x, y).copy_from_slice(&colour);
             }
         }
