@@ -56,7 +56,8 @@ fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
 
     let output = run(&["train", "--method", "ppo"]);
     assert!(!output.status.success());
-    assert!(stderr(&output).contains("valid methods are"), "{}", stderr(&output));
+    let message = stderr(&output);
+    assert!(message.contains("`method`") && message.contains("`rgb`, `rgbm`, `rgb-drnd`, `rgbm-drnd`, `cde`"), "{message}");
 
     let output = run(&["train", "run.batch_size=0"]);
     assert!(!output.status.success());
