@@ -212,7 +212,8 @@ pub fn format_iou_table(ours: &[(&str, &IouReport)]) -> String {
     for (_, iou) in PAPER_VLM_IOU {
         let _ = write!(out, "{iou:>10.3}");
     }
-    let rows: [(&str, fn(&IouReport) -> String); 4] = [
+    type Cell = fn(&IouReport) -> String;
+    let rows: [(&str, Cell); 4] = [
         ("IoU (ours)", |r| format!("{:.3}", r.mean_iou_visible())),
         ("IoU all frames", |r| format!("{:.3}", r.mean_iou_all_frames())),
         ("frames visible", |r| r.concepts.iter().map(|c| c.visible_frames).sum::<usize>().to_string()),

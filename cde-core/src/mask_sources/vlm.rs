@@ -504,7 +504,7 @@ fn step_outside(grid: &Grid, centre: (f64, f64), direction: f64) -> Option<(f64,
         if !grid.contains(x, y) {
             return Some(None);
         }
-        (!grid.get(x, y)).then(|| Some((point.0 + dx, point.1 + dy)))
+        (!grid.get(x, y)).then_some(Some((point.0 + dx, point.1 + dy)))
     })?
 }
 
