@@ -151,14 +151,46 @@ fn shift_row(row: &[u8], dx: isize, out: &mut [u8]) {
     }
 }
 
-fn source_row(i: usize, dy: isize, height: usize) -> usize {
-    (i as isize + dy).clamp(0, height as isize - 1) as usize
+/// [`shift_row`] for `n` consecutive rows at once: the shifted rows of a contiguous block are one
+/// contiguous run of the source, so the block is copied with a single `memcpy` (two for the row
+/// at the end that would read past the block), then the `|dx|` edge pixels of each row are
+/// patched with that row's replicated border pixel.
+fn shift_rows(rows: &[u8], width: usize, dx: isize, out: &mut [u8]) {
+    let n = rows.len() / width;
+    if n == 0 {
+        return;
+    }
+    let d = dx.unsigned_abs().min(width - 1);
+    if d == 0 {
+        out.copy_from_slice(rows);
+    } else if dx > 0 {
+        // out[i][j] = rows[i][j + d] for j < width - d: out[k] = rows[k + d] across rows.
+        let last = (n - 1) * width;
+        out[..last].copy_from_slice(&rows[d..last + d]);
+        out[last..last + width - d].copy_from_slice(&rows[last + d..]);
+        for (out_row, row) in out.chunks_exact_mut(width).zip(rows.chunks_exact(width)) {
+            let edge = row[width - 1];
+            for pixel in &mut out_row[width - d..] {
+                *pixel = edge;
+            }
+        }
+    } else {
+        // out[i][j] = rows[i][j - d] for j >= d: out[k] = rows[k - d] across rows.
+        out[width..].copy_from_slice(&rows[width - d..rows.len() - d]);
+        out[d..width].copy_from_slice(&rows[..width - d]);
+        for (out_row, row) in out.chunks_exact_mut(width).zip(rows.chunks_exact(width)) {
+            let edge = row[0];
+            for pixel in &mut out_row[..d] {
+                *pixel = edge;
+            }
+        }
+    }
 }
 
 /// Random shift of one `H x W` plane: `out[i][j] = padded[i + sy][j + sx]`, where `padded` is
 /// `plane` replicate-padded by [`RANDOM_SHIFT_PAD`] on every side. Equivalently,
-/// `out[i][j] = plane[clamp(i + sy - pad)][clamp(j + sx - pad)]`, which is what is computed, one
-/// row copy at a time.
+/// `out[i][j] = plane[clamp(i + sy - pad)][clamp(j + sx - pad)]`, which is what is computed: the
+/// rows whose source row needs no clamping as one block, the few clamped border rows one by one.
 pub fn shift_plane(plane: &[u8], height: usize, width: usize, shift: Shift, out: &mut [u8]) {
     assert_eq!(plane.len(), height * width, "shift_plane input size");
     assert_eq!(out.len(), height * width, "shift_plane output size");
@@ -167,30 +199,38 @@ pub fn shift_plane(plane: &[u8], height: usize, width: usize, shift: Shift, out:
         return;
     }
     let (dx, dy) = shift.offsets();
-    for (i, out_row) in out.chunks_exact_mut(width).enumerate() {
-        let r = source_row(i, dy, height);
-        shift_row(&plane[r * width..(r + 1) * width], dx, out_row);
+    // Output rows first..end read source rows first + dy..end + dy, all inside the plane.
+    let first = (-dy).clamp(0, height as isize) as usize;
+    let end = (height as isize - dy).clamp(first as isize, height as isize) as usize;
+    if first < end {
+        let source_first = (first as isize + dy) as usize;
+        let source_end = (end as isize + dy) as usize;
+        shift_rows(
+            &plane[source_first * width..source_end * width],
+            width,
+            dx,
+            &mut out[first * width..end * width],
+        );
+    }
+    let top_row = &plane[..width];
+    for out_row in out[..first * width].chunks_exact_mut(width) {
+        shift_row(top_row, dx, out_row);
+    }
+    let bottom_row = &plane[(height - 1) * width..];
+    for out_row in out[end * width..].chunks_exact_mut(width) {
+        shift_row(bottom_row, dx, out_row);
     }
 }
 
-/// [`shift_plane`] for a mask stored as byte-aligned packed rows (`row_bytes` per row), unpacking
-/// to 0/1 bytes on the way. `scratch` holds one unpacked row, `8 * row_bytes` long.
-pub(crate) fn shift_packed_mask(
-    packed: &[u8],
-    height: usize,
-    width: usize,
-    row_bytes: usize,
-    shift: Shift,
-    scratch: &mut [u8],
-    out: &mut [u8],
-) {
+/// Unpacks a mask stored as byte-aligned packed rows (`row_bytes` per row) into one 0/1 byte per
+/// pixel. `out` is `height * width + 8` long: each row is unpacked 8 pixels at a time and may
+/// spill up to 7 bytes into the next row, which the next row then overwrites.
+pub(crate) fn unpack_mask(packed: &[u8], height: usize, width: usize, row_bytes: usize, out: &mut [u8]) {
     debug_assert_eq!(packed.len(), height * row_bytes);
-    debug_assert_eq!(scratch.len(), 8 * row_bytes);
-    let (dx, dy) = shift.offsets();
-    for (i, out_row) in out.chunks_exact_mut(width).enumerate() {
-        let r = source_row(i, dy, height);
-        super::episode::unpack_row(&packed[r * row_bytes..(r + 1) * row_bytes], scratch);
-        shift_row(&scratch[..width], dx, out_row);
+    debug_assert!(out.len() >= height * width + 8);
+    for (y, row) in packed.chunks_exact(row_bytes).enumerate() {
+        let start = y * width;
+        super::episode::unpack_row(row, &mut out[start..start + 8 * row_bytes]);
     }
 }
 
@@ -231,6 +271,17 @@ mod tests {
                 assert_eq!(out, padded_crop(&plane, height, width, shift), "{shift:?}");
             }
         }
+    }
+
+    #[test]
+    fn unpacking_a_whole_mask_matches_the_mask() {
+        let (height, width) = (7, 13);
+        let mask = crate::Mask::from_fn(width as u32, height as u32, |x, y| (x * 3 + y * 5) % 7 < 3);
+        let mut packed = Vec::new();
+        super::super::episode::pack_mask_rows(&mask, &mut packed);
+        let mut out = vec![9u8; height * width + 8];
+        unpack_mask(&packed, height, width, width.div_ceil(8), &mut out);
+        assert_eq!(out[..height * width], mask.to_bytes()[..]);
     }
 
     proptest::proptest! {

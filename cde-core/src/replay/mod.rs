@@ -557,7 +557,8 @@ impl ReplayBuffer {
         let plane = height * width;
         let stack_bytes = 3 * stack * plane;
         let stack_mask_bytes = stack * concepts * plane;
-        let mut scratch = vec![0u8; 8 * spec.mask_row_bytes()];
+        // One unpacked mask plane, with room for the last row's spill (see `unpack_mask`).
+        let mut scratch = vec![0u8; plane + 8];
         let max_shift = 2 * RANDOM_SHIFT_PAD;
         for b in 0..batch_size {
             let pick = rng.random_range(0..self.num_sampleable);
@@ -627,7 +628,8 @@ impl ReplayBuffer {
             for concept in 0..concepts {
                 let out = &mut masks_out[(k * concepts + concept) * plane..][..plane];
                 let source = &masks[concept * packed..(concept + 1) * packed];
-                batch::shift_packed_mask(source, height, width, row_bytes, shift, scratch, out);
+                batch::unpack_mask(source, height, width, row_bytes, scratch);
+                shift_plane(&scratch[..plane], height, width, shift, out);
             }
         }
     }
