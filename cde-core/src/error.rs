@@ -92,6 +92,9 @@ pub enum Error {
     /// A mask source failed (bad spec, an external segmenter that died, ...).
     #[error("mask source: {0}")]
     MaskSource(String),
+    /// Naming the concepts failed (an LLM that did not answer, an unreadable answer cache, ...).
+    #[error("concepts: {0}")]
+    Concepts(#[from] crate::concepts::ConceptError),
     /// An env implementation failed (physics, rendering, ...).
     #[error("env: {0}")]
     Env(#[source] Box<dyn std::error::Error + Send + Sync>),

@@ -13,6 +13,7 @@
 mod config;
 mod csvlog;
 mod fsutil;
+mod iou;
 mod plot;
 mod report;
 mod sweep;
@@ -41,6 +42,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a checkpoint in deployment mode (CDE acts without any mask source).
     Eval(EvalArgs),
+    /// Measure a mask source against ground truth on scripted and random rollouts (the paper's IoU table).
+    Iou(IouArgs),
     /// Plot success-rate curves (mean ± standard error across seeds) and exploration heatmaps.
     Plot(PlotArgs),
     /// Expand a grid of runs into a manifest; run it with local workers or emit a Slurm array script.
@@ -127,6 +130,25 @@ struct EvalArgs {
 }
 
 #[derive(Args, Debug)]
+struct IouArgs {
+    /// Comma-separated task ids (default: all five).
+    #[arg(long, value_delimiter = ',', default_value = "microwave,knob,switch,cabinet,lift")]
+    task: Vec<String>,
+    /// The mask source to measure: vlm, vlm:TASK, noise:Q, external:CMD, gt.
+    #[arg(long, default_value = "vlm")]
+    masks: String,
+    /// Scripted episodes per task (as many random ones are added).
+    #[arg(long, default_value_t = 5)]
+    episodes: u32,
+    /// Steps per episode.
+    #[arg(long, default_value_t = 120)]
+    steps: u32,
+    /// Seed of the rollouts and of the mask source.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args, Debug)]
 struct PlotArgs {
     /// Run directories (each with config.toml and eval.csv).
     #[arg(required = true)]
@@ -208,6 +230,10 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Train(args) => run_train(args),
         Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
+        Command::Iou(args) => {
+            println!("{}", iou::run(&args.task, &args.masks, args.episodes, args.steps, args.seed)?);
+            Ok(())
+        }
         Command::Plot(args) => run_plot(args),
         Command::Sweep(args) => run_sweep(args),
         Command::SweepRun(args) => run_sweep_line(args),
