@@ -10,23 +10,23 @@
 //! ```
 //! use cde_core::RunConfig;
 //!
-//! let config = RunConfig::from_toml_str("task = 'microwave'\nseed = 3", &["nstep=5", "device=wgpu"])?;
+//! let config = RunConfig::from_toml_with_overrides("task = 'microwave'\nseed = 3", &["nstep=5", "device=wgpu"])?;
 //! assert_eq!((config.seed, config.nstep), (3, 5));
 //! assert_eq!(config.num_train_steps(), 300_000);
 //!
-//! let err = RunConfig::from_toml_str("task = 'microwave'\ndiscount = 1.5", &[]).unwrap_err();
+//! let err = RunConfig::from_toml("task = 'microwave'\ndiscount = 1.5").unwrap_err();
 //! assert!(err.to_string().contains("`discount`"));
 //! # Ok::<(), cde_core::Error>(())
 //! ```
 
 use std::fmt;
 use std::path::Path;
-use std::str::FromStr;
 
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::mask_sources::{MaskSpec, PAPER_VISIBILITY_THRESHOLD_PX};
 use crate::replay::{RANDOM_SHIFT_PAD, ReplaySpec};
 use crate::task::TaskSpec;
 
@@ -57,76 +57,6 @@ pub enum GateSource {
     Given,
     /// The ground-truth mask, so that i.i.d. noise does not saturate the gate (spec section 5).
     Clean,
-}
-
-/// Where the agent's concept masks come from; written `gt`, `noise:q`, `vlm` or `external:CMD`.
-#[derive(Clone, Debug, PartialEq)]
-pub enum MaskSourceSpec {
-    /// The renderer's exact masks (`gt`).
-    GroundTruth,
-    /// Ground truth with every pixel flipped independently with probability `flip_probability`
-    /// (`noise:0.25`; the paper's "accuracy" a is `1 - flip_probability`, spec section 5).
-    Noise {
-        /// Per-pixel flip probability, in `[0, 1]`.
-        flip_probability: f64,
-    },
-    /// VLM-like structured errors (`vlm`).
-    Vlm,
-    /// An external segmenter process, started as `command` (`external:python seg.py`).
-    External {
-        /// The command line.
-        command: String,
-    },
-}
-
-impl FromStr for MaskSourceSpec {
-    type Err = String;
-
-    fn from_str(input: &str) -> std::result::Result<MaskSourceSpec, String> {
-        let expected = "expected `gt`, `noise:q` (q in [0, 1]), `vlm` or `external:CMD`";
-        let (kind, argument) = match input.split_once(':') {
-            Some((kind, argument)) => (kind.trim(), Some(argument.trim())),
-            None => (input.trim(), None),
-        };
-        match (kind, argument) {
-            ("gt", None) => Ok(MaskSourceSpec::GroundTruth),
-            ("vlm", None) => Ok(MaskSourceSpec::Vlm),
-            ("noise", Some(q)) => match q.parse::<f64>() {
-                Ok(q) if (0.0..=1.0).contains(&q) => Ok(MaskSourceSpec::Noise { flip_probability: q }),
-                Ok(q) => Err(format!("`{input}`: flip probability {q} is outside [0, 1]")),
-                Err(_) => Err(format!("`{input}`: `{q}` is not a number; {expected}")),
-            },
-            ("external", Some(command)) if !command.is_empty() => {
-                Ok(MaskSourceSpec::External { command: command.to_owned() })
-            }
-            ("external", _) => Err(format!("`{input}`: the command is empty; {expected}")),
-            _ => Err(format!("`{input}` is not a mask source; {expected}")),
-        }
-    }
-}
-
-impl fmt::Display for MaskSourceSpec {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            MaskSourceSpec::GroundTruth => f.write_str("gt"),
-            MaskSourceSpec::Noise { flip_probability } => write!(f, "noise:{flip_probability}"),
-            MaskSourceSpec::Vlm => f.write_str("vlm"),
-            MaskSourceSpec::External { command } => write!(f, "external:{command}"),
-        }
-    }
-}
-
-impl Serialize for MaskSourceSpec {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> std::result::Result<S::Ok, S::Error> {
-        serializer.collect_str(self)
-    }
-}
-
-impl<'de> Deserialize<'de> for MaskSourceSpec {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        let text = String::deserialize(deserializer)?;
-        text.parse().map_err(serde::de::Error::custom)
-    }
 }
 
 /// The settings of one training run. Every field has a default except `task`.
@@ -182,10 +112,11 @@ pub struct RunConfig {
     /// Transitions per update minibatch (default 256: DrQ-v2 `batch_size`).
     #[serde(default = "defaults::batch_size")]
     pub batch_size: usize,
-    /// Where the agent's masks come from: `gt`, `noise:q`, `vlm` or `external:CMD` (default `gt`;
-    /// the paper's VLM is replaced by the renderer's ids, spec section 3.4).
+    /// Where the agent's masks come from, a [`MaskSpec`]: `gt`, `noise:q`, `noise:accuracy=a`,
+    /// `vlm`, `vlm:TASK` or `external:CMD` (default `gt`: the paper's VLM is replaced by the
+    /// renderer's ids, spec section 3.4).
     #[serde(default = "defaults::mask_source")]
-    pub mask_source: MaskSourceSpec,
+    pub mask_source: MaskSpec,
     /// The visibility gate's eps: a concept counts as visible when its mask has at least this many
     /// pixels (default 20: the paper's eps).
     #[serde(default = "defaults::gate_threshold_px")]
@@ -201,7 +132,7 @@ pub struct RunConfig {
 
 /// The defaults, one function per field so serde and [`RunConfig::new`] share them.
 mod defaults {
-    use super::{DeviceKind, GateSource, MaskSourceSpec};
+    use super::{DeviceKind, GateSource, MaskSpec, PAPER_VISIBILITY_THRESHOLD_PX};
 
     pub fn seed() -> u64 {
         1
@@ -245,11 +176,11 @@ mod defaults {
     pub fn batch_size() -> usize {
         256
     }
-    pub fn mask_source() -> MaskSourceSpec {
-        MaskSourceSpec::GroundTruth
+    pub fn mask_source() -> MaskSpec {
+        MaskSpec::GroundTruth
     }
     pub fn gate_threshold_px() -> u32 {
-        20
+        PAPER_VISIBILITY_THRESHOLD_PX
     }
     pub fn gate_source() -> GateSource {
         GateSource::Given
@@ -318,9 +249,15 @@ impl RunConfig {
         }
     }
 
-    /// Parses TOML text, applies `key=value` overrides on top, and validates the result.
-    pub fn from_toml_str(text: &str, overrides: &[impl AsRef<str>]) -> Result<RunConfig> {
-        let config: RunConfig = from_toml_with_overrides(text, overrides)?;
+    /// Parses TOML text and validates the result.
+    pub fn from_toml(text: &str) -> Result<RunConfig> {
+        RunConfig::from_toml_with_overrides(text, &[] as &[&str])
+    }
+
+    /// Parses TOML text, applies `key=value` overrides on top ([`apply_overrides`]), and
+    /// validates the result.
+    pub fn from_toml_with_overrides(text: &str, overrides: &[impl AsRef<str>]) -> Result<RunConfig> {
+        let config: RunConfig = parse_toml_with_overrides(text, overrides)?;
         config.validate()?;
         Ok(config)
     }
@@ -329,7 +266,7 @@ impl RunConfig {
     pub fn load(path: impl AsRef<Path>, overrides: &[impl AsRef<str>]) -> Result<RunConfig> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        RunConfig::from_toml_str(&text, overrides)
+        RunConfig::from_toml_with_overrides(&text, overrides)
     }
 
     /// The config as TOML, every field written out (the resolved config of a run directory).
@@ -443,10 +380,11 @@ fn parse_override_value(text: &str) -> toml::Value {
     }
 }
 
-/// Parses TOML text into `T` after applying `key=value` overrides ([`apply_overrides`]).
+/// Parses TOML text into any config type `T` after applying `key=value` overrides
+/// ([`apply_overrides`]), so the front door can treat its own sections the same way.
 /// Syntax errors, unknown fields, wrong types and bad values are [`Error::Config`] with the
 /// dotted path of the offending field.
-pub fn from_toml_with_overrides<T: DeserializeOwned>(text: &str, overrides: &[impl AsRef<str>]) -> Result<T> {
+pub fn parse_toml_with_overrides<T: DeserializeOwned>(text: &str, overrides: &[impl AsRef<str>]) -> Result<T> {
     let mut table: toml::Table = text
         .parse()
         .map_err(|e: toml::de::Error| Error::config(field_at(text, e.span()), e.message().to_owned()))?;
@@ -508,7 +446,7 @@ mod tests {
 
     #[test]
     fn defaults_are_the_documented_values() {
-        let config = RunConfig::from_toml_str("task = 'lift'", &[] as &[&str]).unwrap();
+        let config = RunConfig::from_toml("task = 'lift'").unwrap();
         assert_eq!(config, RunConfig::new("lift"));
         assert_eq!(config.num_train_frames, 300_000);
         assert_eq!(config.num_seed_frames, 2_000);
@@ -522,24 +460,24 @@ mod tests {
     #[test]
     fn resolved_config_round_trips_through_toml() {
         let mut config = RunConfig::new("knob");
-        config.mask_source = MaskSourceSpec::External { command: "python seg.py --fast".into() };
+        config.mask_source = MaskSpec::External { command: "python seg.py --fast".into() };
         config.device = DeviceKind::Wgpu;
         let text = config.to_toml_string();
-        assert_eq!(RunConfig::from_toml_str(&text, &[] as &[&str]).unwrap(), config);
+        assert_eq!(RunConfig::from_toml(&text).unwrap(), config);
     }
 
     #[test]
     fn counts_accept_scientific_notation() {
-        let config = RunConfig::from_toml_str("task = 'knob'\nnum_train_frames = 1.1e6", &["replay_buffer_size=1e5"]).unwrap();
+        let config = RunConfig::from_toml_with_overrides("task = 'knob'\nnum_train_frames = 1.1e6", &["replay_buffer_size=1e5"]).unwrap();
         assert_eq!(config.num_train_frames, 1_100_000);
         assert_eq!(config.replay_buffer_size, 100_000);
-        let err = RunConfig::from_toml_str("task = 'knob'\nnum_train_frames = 2.5", &[] as &[&str]).unwrap_err();
+        let err = RunConfig::from_toml("task = 'knob'\nnum_train_frames = 2.5").unwrap_err();
         assert_eq!(field_of(err), "num_train_frames");
     }
 
     #[test]
     fn derived_step_counts_divide_by_action_repeat() {
-        let config = RunConfig::from_toml_str("task = 'switch'", &["action_repeat=2", "num_seed_frames=4000"]).unwrap();
+        let config = RunConfig::from_toml_with_overrides("task = 'switch'", &["action_repeat=2", "num_seed_frames=4000"]).unwrap();
         assert_eq!(config.num_train_steps(), 150_000);
         assert_eq!(config.num_seed_steps(), 2_000);
         assert_eq!(config.eval_every_steps(), 5_000);
@@ -548,19 +486,17 @@ mod tests {
     }
 
     #[test]
-    fn mask_source_specs_parse_and_print() {
+    fn mask_source_takes_every_mask_spec_form() {
         for (text, spec) in [
-            ("gt", MaskSourceSpec::GroundTruth),
-            ("vlm", MaskSourceSpec::Vlm),
-            ("noise:0.25", MaskSourceSpec::Noise { flip_probability: 0.25 }),
-            ("external:python seg.py", MaskSourceSpec::External { command: "python seg.py".into() }),
+            ("gt", MaskSpec::GroundTruth),
+            ("noise:0.25", MaskSpec::Noise { flip_probability: 0.25 }),
+            ("noise:accuracy=0.75", MaskSpec::Noise { flip_probability: 0.25 }),
+            ("vlm:knob", MaskSpec::Vlm { preset: Some("knob".into()) }),
+            ("external:python seg.py", MaskSpec::External { command: "python seg.py".into() }),
         ] {
-            assert_eq!(text.parse::<MaskSourceSpec>().unwrap(), spec);
-            assert_eq!(spec.to_string(), text);
-        }
-        for bad in ["noise:1.5", "noise:x", "noise", "external:", "sam"] {
-            let err = bad.parse::<MaskSourceSpec>().unwrap_err();
-            assert!(err.contains(&format!("`{bad}`")), "{err}");
+            let config = RunConfig::from_toml(&format!("task = 'lift'\nmask_source = '{text}'")).unwrap();
+            assert_eq!(config.mask_source, spec, "{text}");
+            assert_eq!(RunConfig::from_toml(&config.to_toml_string()).unwrap(), config);
         }
     }
 
@@ -587,7 +523,7 @@ mod tests {
             ("task = 'microwave'\nseed = 2", vec!["seed.x=1"], "seed", "not a table"),
             ("task = 'microwave'", vec!["seed.x=1"], "seed", "invalid type"),
         ] {
-            let err = RunConfig::from_toml_str(text, &overrides).unwrap_err();
+            let err = RunConfig::from_toml_with_overrides(text, &overrides).unwrap_err();
             let message = err.to_string();
             assert!(message.contains(needle), "{text:?} {overrides:?}: {message}");
             assert_eq!(field_of(err), field, "{text:?} {overrides:?}: {message}");
@@ -609,15 +545,15 @@ mod tests {
             layers: u32,
         }
         let text = "name = 'a'\n[run]\nlr = 0.1\nlayers = 2\n";
-        let outer: Outer = from_toml_with_overrides(text, &["run.lr=1e-4", "name=b c"]).unwrap();
+        let outer: Outer = parse_toml_with_overrides(text, &["run.lr=1e-4", "name=b c"]).unwrap();
         assert_eq!(outer, Outer { run: Inner { lr: 1e-4, layers: 2 }, name: "b c".into() });
-        let err = from_toml_with_overrides::<Outer>(text, &["run.layers=two"]).unwrap_err();
+        let err = parse_toml_with_overrides::<Outer>(text, &["run.layers=two"]).unwrap_err();
         assert_eq!(field_of(err), "run.layers");
-        let err = from_toml_with_overrides::<Outer>(text, &["run.depth=3"]).unwrap_err();
+        let err = parse_toml_with_overrides::<Outer>(text, &["run.depth=3"]).unwrap_err();
         assert_eq!(field_of(err), "run.depth");
-        let err = from_toml_with_overrides::<Outer>("name = 'a'\n[run]\nlr = 0.1\n", &[] as &[&str]).unwrap_err();
+        let err = parse_toml_with_overrides::<Outer>("name = 'a'\n[run]\nlr = 0.1\n", &[] as &[&str]).unwrap_err();
         assert_eq!(field_of(err), "run.layers");
-        let err = from_toml_with_overrides::<Outer>("[run]\nlr = 0.1\nlayers = 1\n", &[] as &[&str]).unwrap_err();
+        let err = parse_toml_with_overrides::<Outer>("[run]\nlr = 0.1\nlayers = 1\n", &[] as &[&str]).unwrap_err();
         assert_eq!(field_of(err), "name");
     }
 }

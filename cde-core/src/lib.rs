@@ -47,7 +47,7 @@ mod replay;
 mod schedule;
 
 pub use config::{
-    DeviceKind, GateSource, MaskSourceSpec, RunConfig, apply_overrides, from_toml_with_overrides,
+    DeviceKind, GateSource, RunConfig, apply_overrides, parse_toml_with_overrides,
 };
 pub use frame_stack::{DEFAULT_FRAME_STACK, FrameStack, hwc_to_chw, stack_frame_indices};
 pub use replay::{

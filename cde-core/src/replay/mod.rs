@@ -376,7 +376,7 @@ impl ReplayBuffer {
 
         // Newest first, stopping at the capacity exactly as live eviction would (the newest
         // episode is kept even if it alone exceeds the capacity).
-        candidates.sort_by(|a, b| b.0.cmp(&a.0));
+        candidates.sort_by_key(|&(index, _, _)| std::cmp::Reverse(index));
         let mut kept = Vec::new();
         let mut kept_transitions = 0usize;
         let mut candidates = candidates.into_iter();
