@@ -14,8 +14,8 @@
 //!             .  rewards  [T+1] f32           discounts [T+1] f32
 //!  end-4      4  CRC-32 (IEEE) of bytes [0, end-4)
 //! ```
-//! All integers and floats little-endian. Files are written to `<name>.tmp`, synced, then renamed,
-//! so a reader only ever sees complete files or leftover `.tmp` files.
+//! All integers and floats little-endian. Files are written to `<name>.tmp`, synced, then renamed
+//! (and the directory synced), so a reader only ever sees complete files or leftover `.tmp` files.
 
 use std::fs;
 use std::io::Write;
@@ -206,7 +206,7 @@ pub(crate) fn decode(
     })
 }
 
-/// Writes `bytes` to `dir/name` atomically: `name.tmp`, fsync, rename.
+/// Writes `bytes` to `dir/name` atomically: `name.tmp`, fsync, rename, fsync of the directory.
 pub(crate) fn write_atomically(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf, ReplayError> {
     let path = dir.join(name);
     let temp = dir.join(format!("{name}{TEMP_SUFFIX}"));
@@ -219,6 +219,9 @@ pub(crate) fn write_atomically(dir: &Path, name: &str, bytes: &[u8]) -> Result<P
     file.sync_all().map_err(io(&temp))?;
     drop(file);
     fs::rename(&temp, &path).map_err(io(&path))?;
+    // Make the rename itself durable (the entry lives in the directory).
+    #[cfg(unix)]
+    fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))?;
     Ok(path)
 }
 
