@@ -461,8 +461,8 @@ fn kitchen_scene(meshes: &Meshes, seed: u64) -> Scene {
         "the benchmark scene has 80 primitives"
     );
 
-    // Wrist camera: just behind the hand, looking past the fingers at the counter.
-    let eye = hand + Vec3::new(0.0, -0.08, 0.05);
+    // Wrist camera: just above and behind the hand, looking past the fingers at the counter.
+    let eye = hand + Vec3::new(0.0, -0.05, 0.1);
     let target = Vec3::new(
         rng.random_range(-0.8..0.8),
         0.7,

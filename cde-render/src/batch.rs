@@ -1,13 +1,20 @@
-//! Laying out a batch on the CPU: per-scene uniforms, per-instance data and the draw list.
+//! Laying out a batch on the CPU: per-scene uniforms, per-instance data and index lists.
 //!
-//! Each scene's instances are grouped by (handedness, mesh) in an order that depends on that scene
-//! alone, so a scene produces the same draws wherever it sits in a batch.
+//! The vertex shader pulls its vertices itself, so a whole scene is one indexed draw (two when
+//! some instances mirror): each index is `slot << vertex_bits | vertex`, naming an instance slot
+//! and a vertex of that instance's mesh. A software rasterizer pays several microseconds per draw
+//! or instance however small; this way it pays them once per scene. Instances entirely outside
+//! the view frustum are left out (they could not cover a pixel). The layout of a scene depends on
+//! that scene alone, so it draws the same wherever it sits in a batch.
+
+use std::ops::Range;
 
 use bytemuck::{Pod, Zeroable};
-use glam::{Mat3, Mat4};
+use glam::{Mat3, Mat4, Vec3, Vec4};
 
 use crate::error::{Error, Result};
-use crate::scene::{Material, Scene};
+use crate::mesh::{MeshCatalog, MeshInfo};
+use crate::scene::{Instance, Scene};
 
 /// Per-scene uniforms, as `SceneUniform` in `scene.wgsl`.
 #[repr(C)]
@@ -17,9 +24,11 @@ pub(crate) struct SceneUniform {
     camera_position: [f32; 4],
     light_direction: [f32; 4],
     light_color_ambient: [f32; 4],
+    vertex_bits: u32,
+    _padding: [u32; 3],
 }
 
-/// Per-instance vertex data, locations 2..=10 in `scene.wgsl`.
+/// Per-instance data, as `InstanceData` in `scene.wgsl` (storage-buffer layout, 144 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub(crate) struct InstanceRaw {
@@ -28,27 +37,27 @@ pub(crate) struct InstanceRaw {
     normal_from_local: [[f32; 4]; 3],
     material: [f32; 4],
     object_id: u32,
-    _padding: [u32; 3],
+    /// Where the instance's mesh starts in the vertex buffer.
+    first_vertex: u32,
+    _padding: [u32; 2],
 }
 
-/// One draw call: all instances of one mesh in one scene with the same handedness.
-#[derive(Clone, Debug)]
-pub(crate) struct Draw {
-    pub(crate) mesh: u32,
-    pub(crate) mirrored: bool,
-    pub(crate) instances: std::ops::Range<u32>,
-}
+/// Distance (metres, after plane normalisation) by which a box must clear a frustum plane to be
+/// culled: covers the difference between this CPU test and the GPU's clipping arithmetic.
+const CULL_MARGIN: f32 = 1e-4;
 
 /// CPU-side buffers rebuilt each batch; kept between calls so a steady state allocates nothing.
 #[derive(Default)]
 pub(crate) struct Scratch {
     pub(crate) uniforms: Vec<u8>,
     pub(crate) instances: Vec<InstanceRaw>,
-    pub(crate) draws: Vec<Draw>,
-    /// For each scene, its range in `draws`.
-    pub(crate) scene_draws: Vec<std::ops::Range<usize>>,
-    /// Sort keys of one scene's instances: (mirrored, mesh, index in the scene).
-    order: Vec<(bool, u32, u32)>,
+    pub(crate) indices: Vec<u32>,
+    /// For each scene, its two draws as ranges of `indices`: right-handed instances (back faces
+    /// culled), then mirrored ones (front faces culled).
+    pub(crate) draws: Vec<[Range<u32>; 2]>,
+    /// One scene's visible instances as (mirrored, depth of the bounding box centre along the
+    /// view direction, index in the scene), sorted into drawing order.
+    order: Vec<(bool, f32, u32)>,
     /// Bytes between consecutive scenes' uniforms (the device's dynamic-offset alignment).
     uniform_stride: usize,
 }
@@ -56,16 +65,24 @@ pub(crate) struct Scratch {
 impl Scratch {
     /// Empty scratch space for uniforms `uniform_stride` bytes apart.
     pub(crate) fn new(uniform_stride: usize) -> Scratch {
-        Scratch { uniform_stride, ..Scratch::default() }
+        Scratch {
+            uniform_stride,
+            ..Scratch::default()
+        }
     }
 
-    /// Validates every scene and lays out uniforms, instances and draws. Each scene's instances
-    /// are grouped by mesh in a fixed order that depends on that scene alone.
-    pub(crate) fn prepare(&mut self, scenes: &[Scene], mesh_count: u32, aspect: f32) -> Result<()> {
+    /// Validates every scene and lays out uniforms, instances, indices and draws.
+    pub(crate) fn prepare(
+        &mut self,
+        scenes: &[Scene],
+        catalog: &MeshCatalog,
+        aspect: f32,
+    ) -> Result<()> {
         self.uniforms.clear();
         self.instances.clear();
+        self.indices.clear();
         self.draws.clear();
-        self.scene_draws.clear();
+        let vertex_bits = catalog.vertex_bits();
         for (scene_index, scene) in scenes.iter().enumerate() {
             if let Some(reason) = scene.camera.problem() {
                 return Err(Error::InvalidCamera {
@@ -79,8 +96,9 @@ impl Scratch {
                     reason,
                 });
             }
+            let clip_from_world = scene.camera.clip_from_world(aspect);
             let uniform = SceneUniform {
-                clip_from_world: scene.camera.clip_from_world(aspect).to_cols_array_2d(),
+                clip_from_world: clip_from_world.to_cols_array_2d(),
                 camera_position: scene.camera.position().extend(1.0).to_array(),
                 light_direction: scene.light.direction.normalize().extend(0.0).to_array(),
                 light_color_ambient: [
@@ -89,68 +107,131 @@ impl Scratch {
                     scene.light.color[2],
                     scene.light.ambient,
                 ],
+                vertex_bits,
+                _padding: [0; 3],
             };
             let start = self.uniforms.len();
             self.uniforms
                 .extend_from_slice(bytemuck::bytes_of(&uniform));
             self.uniforms.resize(start + self.uniform_stride, 0);
 
+            let planes = frustum_planes(clip_from_world);
+            let eye = scene.camera.position();
+            let forward = scene
+                .camera
+                .world_from_camera
+                .transform_vector3(Vec3::NEG_Z);
             self.order.clear();
             for (instance_index, instance) in scene.instances.iter().enumerate() {
-                let mesh = instance.mesh.index();
-                if mesh >= mesh_count {
-                    return Err(Error::UnknownMesh {
-                        scene: scene_index,
-                        instance: instance_index,
-                        mesh,
-                        uploaded: mesh_count,
-                    });
+                let mesh = validate(instance, catalog, scene_index, instance_index)?;
+                if !is_outside(&planes, instance.world_from_local, mesh) {
+                    let mirrored = Mat3::from_mat4(instance.world_from_local).determinant() < 0.0;
+                    let center = instance
+                        .world_from_local
+                        .transform_point3(mesh.bounds_center);
+                    self.order
+                        .push((mirrored, (center - eye).dot(forward), instance_index as u32));
                 }
-                if !instance.world_from_local.is_finite() {
-                    return Err(Error::NonFiniteTransform {
-                        scene: scene_index,
-                        instance: instance_index,
-                    });
-                }
-                let material = instance.material;
-                if !material.color.iter().all(|c| c.is_finite()) || !material.specular.is_finite() {
-                    return Err(Error::NonFiniteMaterial {
-                        scene: scene_index,
-                        instance: instance_index,
-                    });
-                }
-                let mirrored = Mat3::from_mat4(instance.world_from_local).determinant() < 0.0;
-                self.order.push((mirrored, mesh, instance_index as u32));
             }
-            self.order.sort_unstable();
+            // Near to far, so that the depth test rejects hidden fragments before they are shaded
+            // (the fragment stage is a software rasterizer's main cost). Ties keep scene order.
+            self.order.sort_unstable_by(|a, b| {
+                a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2))
+            });
 
-            let first_draw = self.draws.len();
-            for &(mirrored, mesh, instance_index) in &self.order {
+            // Right-handed instances come first in `order`, mirrored ones after them.
+            let scene_start = self.indices.len() as u32;
+            let mut first_mirrored = None;
+            for &(mirrored, _, instance_index) in &self.order {
                 let instance = &scene.instances[instance_index as usize];
-                let slot = self.instances.len() as u32;
-                self.instances.push(instance_raw(
-                    instance.world_from_local,
-                    instance.material,
-                    instance.object_id,
-                ));
-                match self.draws[first_draw..].last_mut() {
-                    Some(draw) if draw.mesh == mesh && draw.mirrored == mirrored => {
-                        draw.instances.end = slot + 1
-                    }
-                    _ => self.draws.push(Draw {
-                        mesh,
-                        mirrored,
-                        instances: slot..slot + 1,
-                    }),
+                let mesh = &catalog.meshes[instance.mesh.index() as usize];
+                let slot = self.instances.len() as u64;
+                let limit = 1u64 << (32 - vertex_bits);
+                if slot >= limit {
+                    return Err(Error::TooManyInstances {
+                        visible: slot as usize + 1,
+                        limit: limit as usize,
+                    });
                 }
+                if mirrored && first_mirrored.is_none() {
+                    first_mirrored = Some(self.indices.len() as u32);
+                }
+                self.instances
+                    .push(instance_raw(instance, mesh.first_vertex));
+                let base = (slot as u32) << vertex_bits;
+                let local =
+                    &catalog.indices[mesh.first_index as usize..][..mesh.index_count as usize];
+                self.indices
+                    .extend(local.iter().map(|&vertex| base | vertex));
             }
-            self.scene_draws.push(first_draw..self.draws.len());
+            let scene_end = self.indices.len() as u32;
+            let boundary = first_mirrored.unwrap_or(scene_end);
+            let draws = [scene_start..boundary, boundary..scene_end];
+            self.draws.push(draws);
         }
         Ok(())
     }
 }
 
-fn instance_raw(world_from_local: Mat4, material: Material, object_id: u16) -> InstanceRaw {
+/// The instance's mesh, once the instance is known to be drawable.
+fn validate<'a>(
+    instance: &Instance,
+    catalog: &'a MeshCatalog,
+    scene: usize,
+    index: usize,
+) -> Result<&'a MeshInfo> {
+    let mesh = catalog
+        .meshes
+        .get(instance.mesh.index() as usize)
+        .ok_or(Error::UnknownMesh {
+            scene,
+            instance: index,
+            mesh: instance.mesh.index(),
+            uploaded: catalog.meshes.len() as u32,
+        })?;
+    if !instance.world_from_local.is_finite() {
+        return Err(Error::NonFiniteTransform {
+            scene,
+            instance: index,
+        });
+    }
+    let material = instance.material;
+    if !material.color.iter().all(|c| c.is_finite()) || !material.specular.is_finite() {
+        return Err(Error::NonFiniteMaterial {
+            scene,
+            instance: index,
+        });
+    }
+    Ok(mesh)
+}
+
+/// The six planes of the clip volume (-w <= x, y <= w, 0 <= z <= w) in world space, as
+/// (unit normal, offset) with the inside positive.
+fn frustum_planes(clip_from_world: Mat4) -> [Vec4; 6] {
+    let [x, y, z, w] = [0, 1, 2, 3].map(|row| clip_from_world.row(row));
+    [w + x, w - x, w + y, w - y, z, w - z].map(|plane| plane / plane.truncate().length())
+}
+
+/// Whether the instance's mesh bounding box lies entirely outside one of the planes. The box is
+/// transformed exactly (a parallelepiped: its reach along a normal is the sum over its three
+/// half-axes), so no visible instance is ever culled.
+fn is_outside(planes: &[Vec4; 6], world_from_local: Mat4, mesh: &MeshInfo) -> bool {
+    let center = world_from_local.transform_point3(mesh.bounds_center);
+    let half = mesh.bounds_half_extents;
+    let axes = [
+        world_from_local.x_axis.truncate() * half.x,
+        world_from_local.y_axis.truncate() * half.y,
+        world_from_local.z_axis.truncate() * half.z,
+    ];
+    planes.iter().any(|plane| {
+        let normal = plane.truncate();
+        let reach: f32 = axes.iter().map(|axis| normal.dot(*axis).abs()).sum();
+        normal.dot(center) + plane.w < -(reach + CULL_MARGIN)
+    })
+}
+
+fn instance_raw(instance: &Instance, first_vertex: u32) -> InstanceRaw {
+    let world_from_local = instance.world_from_local;
     let linear = Mat3::from_mat4(world_from_local);
     // A collapsed transform (zero scale) covers no pixels; any finite normal matrix will do.
     let normal_from_local = if linear.determinant().abs() > f32::MIN_POSITIVE {
@@ -158,7 +239,8 @@ fn instance_raw(world_from_local: Mat4, material: Material, object_id: u16) -> I
     } else {
         Mat3::ZERO
     };
-    let column = |v: glam::Vec3| v.extend(0.0).to_array();
+    let column = |v: Vec3| v.extend(0.0).to_array();
+    let material = instance.material;
     InstanceRaw {
         world_from_local: world_from_local.to_cols_array_2d(),
         normal_from_local: [
@@ -172,94 +254,193 @@ fn instance_raw(world_from_local: Mat4, material: Material, object_id: u16) -> I
             material.color[2],
             material.specular,
         ],
-        object_id: u32::from(object_id),
-        _padding: [0; 3],
+        object_id: u32::from(instance.object_id),
+        first_vertex,
+        _padding: [0; 2],
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::MeshId;
-    use crate::scene::{Camera, Instance, Material, Scene};
-    use glam::{Mat4, Vec3};
+    use crate::mesh::{MeshDesc, MeshId};
+    use crate::scene::{Camera, Material};
+
+    fn catalog() -> MeshCatalog {
+        let mut catalog = MeshCatalog::default();
+        catalog.add(
+            MeshDesc::Cuboid {
+                half_extents: Vec3::splat(0.5),
+            }
+            .tessellate()
+            .unwrap(),
+        );
+        catalog.add(MeshDesc::Sphere { radius: 0.5 }.tessellate().unwrap());
+        catalog
+    }
 
     fn scene_with(instances: Vec<Instance>) -> Scene {
-        let mut scene = Scene::new(Camera::look_at(
-            Vec3::new(0.0, 0.0, 3.0),
-            Vec3::ZERO,
-            Vec3::Y,
-        ));
-        scene.instances = instances;
-        scene
+        Scene {
+            instances,
+            ..Scene::new(Camera::look_at(
+                Vec3::new(0.0, 0.0, 3.0),
+                Vec3::ZERO,
+                Vec3::Y,
+            ))
+        }
+    }
+
+    fn instance(mesh: u32, world_from_local: Mat4) -> Instance {
+        Instance::new(
+            MeshId::from_index(mesh),
+            world_from_local,
+            Material::default(),
+            1,
+        )
     }
 
     #[test]
-    fn instances_are_grouped_by_handedness_then_mesh_in_a_fixed_order() {
+    fn a_scene_is_one_draw_per_handedness_with_equally_deep_instances_in_scene_order() {
+        let catalog = catalog();
         let at = |x: f32| Mat4::from_translation(Vec3::new(x, 0.0, 0.0));
         let mirror = Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0));
-        let instance = |mesh, transform| {
-            Instance::new(MeshId::from_index(mesh), transform, Material::default(), 1)
-        };
         let scene = scene_with(vec![
             instance(1, at(0.0)),
             instance(0, at(1.0)),
-            instance(1, mirror),
-            instance(1, at(2.0)),
+            instance(0, mirror),
+            instance(1, at(-1.0)),
         ]);
         let mut scratch = Scratch::new(256);
-        scratch.prepare(&[scene.clone(), scene], 2, 1.0).unwrap();
-        let summary: Vec<(u32, bool, std::ops::Range<u32>)> = scratch
-            .draws
-            .iter()
-            .map(|d| (d.mesh, d.mirrored, d.instances.clone()))
-            .collect();
+        scratch
+            .prepare(&[scene.clone(), scene], &catalog, 1.0)
+            .unwrap();
+        let (cube, ball) = (catalog.meshes[0], catalog.meshes[1]);
+        let per_scene = 2 * ball.index_count + 2 * cube.index_count;
+        let right_handed = 2 * ball.index_count + cube.index_count;
+        assert_eq!(scratch.draws[0], [0..right_handed, right_handed..per_scene]);
         assert_eq!(
-            summary,
-            vec![
-                (0, false, 0..1),
-                (1, false, 1..3),
-                (1, true, 3..4),
-                (0, false, 4..5),
-                (1, false, 5..7),
-                (1, true, 7..8)
+            scratch.draws[1],
+            [
+                per_scene..per_scene + right_handed,
+                per_scene + right_handed..2 * per_scene
             ]
         );
-        assert_eq!(scratch.scene_draws, vec![0..3, 3..6]);
+        assert_eq!(scratch.instances.len(), 8);
         assert_eq!(scratch.uniforms.len(), 512);
-        // Instance order within a mesh group follows the scene's order.
-        assert_eq!(scratch.instances[1].world_from_local[3][0], 0.0);
-        assert_eq!(scratch.instances[2].world_from_local[3][0], 2.0);
+        // Slots follow the scene order, right-handed first; indices name (slot, mesh vertex).
+        let bits = catalog.vertex_bits();
+        let translations: Vec<f32> = scratch.instances[..4]
+            .iter()
+            .map(|i| i.world_from_local[3][0])
+            .collect();
+        assert_eq!(translations, [0.0, 1.0, -1.0, 0.0]);
+        assert_eq!(scratch.instances[1].first_vertex, cube.first_vertex);
+        assert_eq!(scratch.instances[0].first_vertex, ball.first_vertex);
+        assert_eq!(scratch.indices[0] >> bits, 0);
+        assert_eq!(scratch.indices[ball.index_count as usize] >> bits, 1);
+        assert_eq!(
+            scratch.indices[ball.index_count as usize] & ((1 << bits) - 1),
+            catalog.indices[cube.first_index as usize]
+        );
+        assert_eq!(*scratch.indices.last().unwrap() >> bits, 7);
+    }
+
+    #[test]
+    fn nearer_instances_are_drawn_first() {
+        let catalog = catalog();
+        let at = |z: f32| Mat4::from_translation(Vec3::new(0.0, 0.0, z));
+        // The camera sits at z = 3 looking down -Z.
+        let scene = scene_with(vec![
+            instance(0, at(0.0)),
+            instance(0, at(1.0)),
+            instance(0, at(-1.0)),
+            instance(0, at(1.0)),
+        ]);
+        let mut scratch = Scratch::new(256);
+        scratch.prepare(&[scene], &catalog, 1.0).unwrap();
+        let order: Vec<f32> = scratch
+            .instances
+            .iter()
+            .map(|i| i.world_from_local[3][2])
+            .collect();
+        assert_eq!(order, [1.0, 1.0, 0.0, -1.0]);
+    }
+
+    #[test]
+    fn instances_outside_the_frustum_are_left_out_and_partly_visible_ones_kept() {
+        let catalog = catalog();
+        let at = |x: f32, z: f32| Mat4::from_translation(Vec3::new(x, 0.0, z));
+        // The camera at z = 3 sees about +-1.24 m at z = 0 (fovy 45).
+        let scene = scene_with(vec![
+            instance(0, at(0.0, 0.0)),   // centre
+            instance(0, at(0.0, 5.0)),   // behind the camera
+            instance(0, at(9.0, 0.0)),   // far to the right
+            instance(0, at(1.6, 0.0)),   // straddles the right edge
+            instance(0, at(0.0, -20.0)), // beyond the far plane (10 m)
+        ]);
+        let mut scratch = Scratch::new(256);
+        scratch.prepare(&[scene], &catalog, 1.0).unwrap();
+        let kept: Vec<f32> = scratch
+            .instances
+            .iter()
+            .map(|i| i.world_from_local[3][0])
+            .collect();
+        assert_eq!(kept, [0.0, 1.6]);
+    }
+
+    #[test]
+    fn culling_uses_the_transformed_box_exactly() {
+        let mesh = catalog().meshes[0];
+        let planes = frustum_planes(
+            Camera::look_at(Vec3::new(0.0, 0.0, 3.0), Vec3::ZERO, Vec3::Y).clip_from_world(1.0),
+        );
+        // A long thin box far to the right, rotated so that its end reaches into view.
+        let reaching = Mat4::from_scale_rotation_translation(
+            Vec3::new(6.0, 0.1, 0.1),
+            glam::Quat::from_rotation_z(0.3),
+            Vec3::new(3.5, 0.5, 0.0),
+        );
+        assert!(!is_outside(&planes, reaching, &mesh));
+        let shifted = Mat4::from_scale_rotation_translation(
+            Vec3::new(6.0, 0.1, 0.1),
+            glam::Quat::from_rotation_z(0.3),
+            Vec3::new(8.0, 0.5, 0.0),
+        );
+        assert!(is_outside(&planes, shifted, &mesh));
     }
 
     #[test]
     fn scenes_are_validated_with_their_position_in_the_batch() {
-        let good = scene_with(vec![Instance::new(
-            MeshId::from_index(0),
-            Mat4::IDENTITY,
-            Material::default(),
-            1,
-        )]);
+        let catalog = catalog();
+        let good = scene_with(vec![instance(0, Mat4::IDENTITY)]);
         let mut scratch = Scratch::new(256);
-        let unknown = scene_with(vec![Instance::new(
-            MeshId::from_index(3),
-            Mat4::IDENTITY,
-            Material::default(),
-            1,
-        )]);
-        match scratch.prepare(&[good.clone(), unknown], 1, 1.0) {
+        let unknown = scene_with(vec![instance(3, Mat4::IDENTITY)]);
+        match scratch.prepare(&[good.clone(), unknown], &catalog, 1.0) {
             Err(Error::UnknownMesh {
                 scene: 1,
                 instance: 0,
                 mesh: 3,
-                uploaded: 1,
+                uploaded: 2,
             }) => {}
             other => panic!("expected UnknownMesh, got {other:?}"),
         }
-        let mut nan = good.clone();
-        nan.instances[0].world_from_local.w_axis.x = f32::NAN;
+        // Culled instances are validated too.
+        let mut nan = scene_with(vec![instance(
+            0,
+            Mat4::from_translation(Vec3::new(0.0, 0.0, 50.0)),
+        )]);
+        nan.instances[0].material.specular = f32::NAN;
         assert!(matches!(
-            scratch.prepare(&[nan], 1, 1.0),
+            scratch.prepare(&[nan], &catalog, 1.0),
+            Err(Error::NonFiniteMaterial {
+                scene: 0,
+                instance: 0
+            })
+        ));
+        let mut infinite = good.clone();
+        infinite.instances[0].world_from_local.w_axis.x = f32::INFINITY;
+        assert!(matches!(
+            scratch.prepare(&[infinite], &catalog, 1.0),
             Err(Error::NonFiniteTransform {
                 scene: 0,
                 instance: 0
@@ -268,7 +449,7 @@ mod tests {
         let mut blind = good;
         blind.camera.fovy_deg = 0.0;
         assert!(matches!(
-            scratch.prepare(&[blind], 1, 1.0),
+            scratch.prepare(&[blind], &catalog, 1.0),
             Err(Error::InvalidCamera { scene: 0, .. })
         ));
     }

@@ -97,6 +97,18 @@ pub enum Error {
         /// The renderer's `max_batch`.
         max_batch: u32,
     },
+    /// A batch has more visible instances than its index encoding can address (the limit shrinks
+    /// as the largest uploaded mesh grows).
+    #[error(
+        "batch has {visible} visible instances, more than the {limit} that indices can address \
+         with this renderer's largest mesh; split the batch or use meshes with fewer vertices"
+    )]
+    TooManyInstances {
+        /// Visible instances in the batch (at the point the limit was hit).
+        visible: usize,
+        /// The most instances a batch can hold.
+        limit: usize,
+    },
     /// wgpu reported a validation or out-of-memory error while uploading or rendering.
     #[error("gpu error during {during}: {message}")]
     Gpu {

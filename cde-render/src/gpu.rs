@@ -2,8 +2,7 @@
 
 use std::num::NonZeroU64;
 
-use crate::batch::{InstanceRaw, SceneUniform};
-use crate::mesh::{MeshId, Vertex};
+use crate::batch::SceneUniform;
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const ID_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
@@ -23,121 +22,43 @@ pub(crate) fn padded_row_bytes(width: u32) -> u32 {
     (width * TEXEL_BYTES).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
 }
 
-pub(crate) fn create_instance_buffer(device: &wgpu::Device, capacity: u64) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("cde-render instances"),
-        size: capacity * std::mem::size_of::<InstanceRaw>() as u64,
-        usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    })
-}
-
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct MeshRange {
-    pub(crate) first_index: u32,
-    pub(crate) index_count: u32,
-    pub(crate) base_vertex: i32,
-}
-
-/// All meshes in one vertex and one index buffer, grown by doubling, so a pass binds them once.
-pub(crate) struct MeshStore {
-    pub(crate) ranges: Vec<MeshRange>,
-    pub(crate) vertices: wgpu::Buffer,
-    pub(crate) indices: wgpu::Buffer,
-    /// CPU copies, to refill the buffers when they grow.
-    all_vertices: Vec<Vertex>,
-    all_indices: Vec<u32>,
-}
-
-impl MeshStore {
-    const INITIAL_VERTICES: u64 = 1 << 14;
-    const INITIAL_INDICES: u64 = 1 << 15;
-
-    pub(crate) fn new(device: &wgpu::Device) -> MeshStore {
-        MeshStore {
-            ranges: Vec::new(),
-            vertices: mesh_buffer(
-                device,
-                "cde-render vertices",
-                Self::INITIAL_VERTICES * size_of::<Vertex>() as u64,
-                wgpu::BufferUsages::VERTEX,
-            ),
-            indices: mesh_buffer(
-                device,
-                "cde-render indices",
-                Self::INITIAL_INDICES * 4,
-                wgpu::BufferUsages::INDEX,
-            ),
-            all_vertices: Vec::new(),
-            all_indices: Vec::new(),
-        }
-    }
-
-    pub(crate) fn push(
-        &mut self,
-        device: &wgpu::Device,
-        queue: &wgpu::Queue,
-        vertices: &[Vertex],
-        indices: &[u32],
-    ) -> MeshId {
-        let id = MeshId::from_index(self.ranges.len() as u32);
-        self.ranges.push(MeshRange {
-            first_index: self.all_indices.len() as u32,
-            index_count: indices.len() as u32,
-            base_vertex: self.all_vertices.len() as i32,
-        });
-        let (vertex_offset, index_offset) = (self.all_vertices.len(), self.all_indices.len());
-        self.all_vertices.extend_from_slice(vertices);
-        self.all_indices.extend_from_slice(indices);
-        let vertex_bytes = size_of::<Vertex>() as u64;
-        if self.all_vertices.len() as u64 * vertex_bytes > self.vertices.size() {
-            let size = (self.all_vertices.len() as u64).next_power_of_two() * vertex_bytes;
-            self.vertices = mesh_buffer(
-                device,
-                "cde-render vertices",
-                size,
-                wgpu::BufferUsages::VERTEX,
-            );
-            queue.write_buffer(&self.vertices, 0, bytemuck::cast_slice(&self.all_vertices));
-        } else {
-            queue.write_buffer(
-                &self.vertices,
-                vertex_offset as u64 * vertex_bytes,
-                bytemuck::cast_slice(vertices),
-            );
-        }
-        if self.all_indices.len() as u64 * 4 > self.indices.size() {
-            let size = (self.all_indices.len() as u64).next_power_of_two() * 4;
-            self.indices = mesh_buffer(
-                device,
-                "cde-render indices",
-                size,
-                wgpu::BufferUsages::INDEX,
-            );
-            queue.write_buffer(&self.indices, 0, bytemuck::cast_slice(&self.all_indices));
-        } else {
-            queue.write_buffer(
-                &self.indices,
-                index_offset as u64 * 4,
-                bytemuck::cast_slice(indices),
-            );
-        }
-        id
-    }
-}
-
-fn mesh_buffer(
-    device: &wgpu::Device,
-    label: &str,
-    size: u64,
+/// A GPU buffer that is replaced by one twice as large (or more) when a write would not fit.
+pub(crate) struct GrowingBuffer {
+    pub(crate) buffer: wgpu::Buffer,
+    label: &'static str,
     usage: wgpu::BufferUsages,
-) -> wgpu::Buffer {
-    device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(label),
-        size,
-        usage: usage | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    })
+}
+
+impl GrowingBuffer {
+    pub(crate) fn new(
+        device: &wgpu::Device,
+        label: &'static str,
+        usage: wgpu::BufferUsages,
+        bytes: u64,
+    ) -> GrowingBuffer {
+        let usage = usage | wgpu::BufferUsages::COPY_DST;
+        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(256),
+            usage,
+            mapped_at_creation: false,
+        });
+        GrowingBuffer {
+            buffer,
+            label,
+            usage,
+        }
+    }
+
+    /// Makes room for `bytes`; true when the buffer was replaced (its contents are then gone and
+    /// bind groups that name it are stale).
+    pub(crate) fn reserve(&mut self, device: &wgpu::Device, bytes: u64) -> bool {
+        if bytes <= self.buffer.size() {
+            return false;
+        }
+        *self = GrowingBuffer::new(device, self.label, self.usage, bytes.next_power_of_two());
+        true
+    }
 }
 
 /// The views one scene renders into: one layer of each target.
@@ -159,7 +80,7 @@ pub(crate) struct Gpu {
     /// The same pipeline culling the other face, for instances whose transform mirrors.
     pub(crate) mirrored_pipeline: wgpu::RenderPipeline,
     pub(crate) scene_uniforms: wgpu::Buffer,
-    pub(crate) scene_bind_group: wgpu::BindGroup,
+    pub(crate) scene_layout: wgpu::BindGroupLayout,
     pub(crate) uniform_stride: u32,
     pub(crate) layers: Vec<LayerTargets>,
     /// The textures that are copied out: the render targets, or the downsampled ones.
@@ -187,30 +108,34 @@ impl Gpu {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
+        let storage = |binding| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::VERTEX,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Storage { read_only: true },
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
         let scene_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("cde-render scene"),
-            entries: &[wgpu::BindGroupLayoutEntry {
-                binding: 0,
-                visibility: wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
-                    has_dynamic_offset: true,
-                    min_binding_size: NonZeroU64::new(size_of::<SceneUniform>() as u64),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: true,
+                        min_binding_size: NonZeroU64::new(size_of::<SceneUniform>() as u64),
+                    },
+                    count: None,
                 },
-                count: None,
-            }],
-        });
-        let scene_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("cde-render scene"),
-            layout: &scene_layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                    buffer: &scene_uniforms,
-                    offset: 0,
-                    size: NonZeroU64::new(size_of::<SceneUniform>() as u64),
-                }),
-            }],
+                // Mesh vertices.
+                storage(1),
+                // Instance data.
+                storage(2),
+            ],
         });
         let shader = device.create_shader_module(wgpu::include_wgsl!("shaders/scene.wgsl"));
         let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -286,7 +211,7 @@ impl Gpu {
             pipeline,
             mirrored_pipeline,
             scene_uniforms,
-            scene_bind_group,
+            scene_layout,
             uniform_stride,
             layers: layer_targets,
             color_output,
@@ -294,6 +219,37 @@ impl Gpu {
             downsample,
             readback,
         }
+    }
+    /// Binds the per-scene uniforms with the current vertex and instance buffers; made again
+    /// whenever one of them is replaced by a larger one.
+    pub(crate) fn scene_bind_group(
+        &self,
+        device: &wgpu::Device,
+        vertices: &wgpu::Buffer,
+        instances: &wgpu::Buffer,
+    ) -> wgpu::BindGroup {
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("cde-render scene"),
+            layout: &self.scene_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                        buffer: &self.scene_uniforms,
+                        offset: 0,
+                        size: NonZeroU64::new(size_of::<SceneUniform>() as u64),
+                    }),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: vertices.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 2,
+                    resource: instances.as_entire_binding(),
+                },
+            ],
+        })
     }
 }
 
@@ -328,13 +284,6 @@ fn scene_pipeline(
     shader: &wgpu::ShaderModule,
     cull: wgpu::Face,
 ) -> wgpu::RenderPipeline {
-    let vertex_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
-    let instance_attributes = wgpu::vertex_attr_array![
-        2 => Float32x4, 3 => Float32x4, 4 => Float32x4, 5 => Float32x4,
-        6 => Float32x4, 7 => Float32x4, 8 => Float32x4,
-        9 => Float32x4,
-        10 => Uint32,
-    ];
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("cde-render scene"),
         layout: Some(layout),
@@ -342,18 +291,8 @@ fn scene_pipeline(
             module: shader,
             entry_point: Some("vs_main"),
             compilation_options: Default::default(),
-            buffers: &[
-                Some(wgpu::VertexBufferLayout {
-                    array_stride: size_of::<Vertex>() as u64,
-                    step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &vertex_attributes,
-                }),
-                Some(wgpu::VertexBufferLayout {
-                    array_stride: size_of::<InstanceRaw>() as u64,
-                    step_mode: wgpu::VertexStepMode::Instance,
-                    attributes: &instance_attributes,
-                }),
-            ],
+            // The shader pulls vertices and instances from storage buffers.
+            buffers: &[],
         },
         primitive: wgpu::PrimitiveState {
             topology: wgpu::PrimitiveTopology::TriangleList,

@@ -7,9 +7,11 @@ use glam::Vec3;
 
 use crate::error::{Error, Result};
 
-/// Segments around the axis of spheres, capsules and cylinders. At 84x84 a round object rarely
-/// spans more than ~40 pixels, where 24 segments keep the silhouette's facets under half a pixel.
-const ROUND_SEGMENTS: u32 = 24;
+/// Segments around the axis of spheres, capsules and cylinders. A 16-gon strays from its circle by
+/// r (1 - cos(pi / 16)) = 0.019 r: under half a pixel for objects up to ~50 pixels across, which
+/// at 84x84 covers nearly everything, while keeping the triangle count (the software
+/// rasterizer's main cost) low.
+const ROUND_SEGMENTS: u32 = 16;
 
 /// A primitive shape, in its local frame, to be uploaded once with `Renderer::upload_mesh`.
 ///
@@ -66,12 +68,14 @@ impl MeshId {
     }
 }
 
-/// One mesh vertex as the vertex shader reads it.
+/// One mesh vertex as the vertex shader reads it from its storage buffer (two vec4s).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub(crate) struct Vertex {
     pub(crate) position: [f32; 3],
+    _padding_0: f32,
     pub(crate) normal: [f32; 3],
+    _padding_1: f32,
 }
 
 /// A tessellated mesh: triangle list, indices into `vertices`.
@@ -87,13 +91,72 @@ impl MeshData {
             u32::try_from(self.vertices.len()).expect("a primitive has fewer than 2^32 vertices");
         self.vertices.push(Vertex {
             position: position.to_array(),
+            _padding_0: 0.0,
             normal: normal.to_array(),
+            _padding_1: 0.0,
         });
         index
     }
 
     fn push_triangle(&mut self, a: u32, b: u32, c: u32) {
         self.indices.extend_from_slice(&[a, b, c]);
+    }
+}
+
+/// Where an uploaded mesh lives in the [`MeshCatalog`], and the box that bounds it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct MeshInfo {
+    pub(crate) first_vertex: u32,
+    pub(crate) vertex_count: u32,
+    pub(crate) first_index: u32,
+    pub(crate) index_count: u32,
+    /// Centre of the mesh's axis-aligned bounding box, local frame.
+    pub(crate) bounds_center: Vec3,
+    /// Half size of that box.
+    pub(crate) bounds_half_extents: Vec3,
+}
+
+/// Every uploaded mesh, on the CPU: their vertices back to back (the GPU holds a copy) and their
+/// indices, each mesh's local to its own vertices (batches are indexed from these).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct MeshCatalog {
+    pub(crate) meshes: Vec<MeshInfo>,
+    pub(crate) vertices: Vec<Vertex>,
+    pub(crate) indices: Vec<u32>,
+}
+
+impl MeshCatalog {
+    /// Appends a mesh and hands out its id.
+    pub(crate) fn add(&mut self, mesh: MeshData) -> MeshId {
+        let (low, high) = mesh
+            .vertices
+            .iter()
+            .fold((Vec3::MAX, Vec3::MIN), |(low, high), v| {
+                (low.min(v.position.into()), high.max(v.position.into()))
+            });
+        let id = MeshId(self.meshes.len() as u32);
+        self.meshes.push(MeshInfo {
+            first_vertex: self.vertices.len() as u32,
+            vertex_count: mesh.vertices.len() as u32,
+            first_index: self.indices.len() as u32,
+            index_count: mesh.indices.len() as u32,
+            bounds_center: (low + high) / 2.0,
+            bounds_half_extents: (high - low) / 2.0,
+        });
+        self.vertices.extend_from_slice(&mesh.vertices);
+        self.indices.extend_from_slice(&mesh.indices);
+        id
+    }
+
+    /// Bits of a batch index that address a vertex within its mesh: enough for the largest mesh.
+    pub(crate) fn vertex_bits(&self) -> u32 {
+        let largest = self
+            .meshes
+            .iter()
+            .map(|mesh| mesh.vertex_count)
+            .max()
+            .unwrap_or(1);
+        largest.next_power_of_two().trailing_zeros()
     }
 }
 
@@ -485,6 +548,30 @@ mod tests {
             close(low, Vec3::splat(-0.3)) && close(high, Vec3::splat(0.3)),
             "{low} {high}"
         );
+    }
+
+    #[test]
+    fn the_catalog_places_meshes_back_to_back_with_their_bounds() {
+        let mut catalog = MeshCatalog::default();
+        let cube = catalog.add(cuboid(Vec3::new(0.5, 0.2, 0.1)));
+        let ball = catalog.add(sphere(0.3));
+        assert_eq!((cube.index(), ball.index()), (0, 1));
+        let (first, second) = (catalog.meshes[0], catalog.meshes[1]);
+        assert_eq!(
+            (first.first_vertex, first.vertex_count, first.index_count),
+            (0, 24, 36)
+        );
+        assert_eq!(second.first_vertex, 24);
+        assert_eq!(second.first_index, 36);
+        assert_eq!(catalog.vertices.len() as u32, 24 + second.vertex_count);
+        assert!((first.bounds_half_extents - Vec3::new(0.5, 0.2, 0.1)).length() < 1e-6);
+        assert!(first.bounds_center.length() < 1e-6);
+        // The sphere has more vertices than the cube: its count sets the address bits.
+        assert_eq!(
+            catalog.vertex_bits(),
+            second.vertex_count.next_power_of_two().trailing_zeros()
+        );
+        assert!(1 << catalog.vertex_bits() >= second.vertex_count);
     }
 
     #[test]

@@ -6,19 +6,17 @@
 //! Every scene is rasterized with identical coordinates whatever its place in the batch, which is
 //! what makes a batch byte-identical to single renders. (A tall atlas with one viewport per scene
 //! is not: the viewport offset is added in f32 before snapping to the sub-pixel grid, so rounding
-//! depends on the offset.)
+//! depends on the offset.) Within a pass a scene is one or two draws (see `batch`).
 
 use std::sync::{Arc, Mutex, mpsc};
 
 use cde_core::Image;
 
-use crate::batch::Scratch;
+use crate::batch::{InstanceRaw, Scratch};
 use crate::error::{Error, Result};
 use crate::frame::Frame;
-use crate::gpu::{
-    DOWNSAMPLE_GROUP, Gpu, MeshStore, create_instance_buffer, layer_bytes, padded_row_bytes,
-};
-use crate::mesh::{MeshDesc, MeshId};
+use crate::gpu::{DOWNSAMPLE_GROUP, Gpu, GrowingBuffer, layer_bytes, padded_row_bytes};
+use crate::mesh::{MeshCatalog, MeshDesc, MeshId, Vertex};
 use crate::scene::Scene;
 
 /// wgpu's limit on texture array layers that every adapter grants.
@@ -115,6 +113,16 @@ impl RendererBuilder {
         if info.device_type == wgpu::DeviceType::Cpu {
             tracing::info!("cde-render is rasterizing on the CPU (software Vulkan)");
         }
+        if !adapter
+            .get_downlevel_capabilities()
+            .flags
+            .contains(wgpu::DownlevelFlags::VERTEX_STORAGE)
+        {
+            return Err(Error::RequestDevice {
+                adapter: info.name.clone(),
+                message: "vertex shaders cannot read storage buffers on this adapter".into(),
+            });
+        }
         let limits = self.required_limits(&adapter, &info.name)?;
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("cde-render"),
@@ -141,9 +149,21 @@ impl RendererBuilder {
             self.supersample,
             self.max_batch,
         );
-        let meshes = MeshStore::new(&device);
-        let instance_capacity = self.max_batch as u64 * 64;
-        let instances = create_instance_buffer(&device, instance_capacity);
+        let storage = wgpu::BufferUsages::STORAGE;
+        let vertices = GrowingBuffer::new(&device, "cde-render vertices", storage, 1 << 20);
+        let instances = GrowingBuffer::new(
+            &device,
+            "cde-render instances",
+            storage,
+            self.max_batch as u64 * 128 * size_of::<InstanceRaw>() as u64,
+        );
+        let indices = GrowingBuffer::new(
+            &device,
+            "cde-render indices",
+            wgpu::BufferUsages::INDEX,
+            self.max_batch as u64 * (1 << 16),
+        );
+        let bind_group = gpu.scene_bind_group(&device, &vertices.buffer, &instances.buffer);
         check_scopes(out_of_memory, validation, "renderer setup")?;
 
         Ok(Renderer {
@@ -156,9 +176,11 @@ impl RendererBuilder {
             device,
             queue,
             state: Mutex::new(State {
-                meshes,
+                catalog: MeshCatalog::default(),
+                vertices,
                 instances,
-                instance_capacity,
+                indices,
+                bind_group,
                 scratch: Scratch::new(gpu.uniform_stride as usize),
             }),
             gpu,
@@ -311,7 +333,7 @@ impl Renderer {
 
     /// How many meshes have been uploaded; their ids are `0..mesh_count()`.
     pub fn mesh_count(&self) -> u32 {
-        self.lock().meshes.ranges.len() as u32
+        self.lock().catalog.meshes.len() as u32
     }
 
     /// Tessellates a primitive and stores it on the device; do this once per shape, at scene
@@ -321,9 +343,30 @@ impl Renderer {
         let mut state = self.lock();
         let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let out_of_memory = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        let id = state
-            .meshes
-            .push(&self.device, &self.queue, &data.vertices, &data.indices);
+        let state = &mut *state;
+        let first_vertex = state.catalog.vertices.len() as u64;
+        let id = state.catalog.add(data);
+        let vertex_bytes = size_of::<Vertex>() as u64;
+        let vertices = &state.catalog.vertices;
+        if state
+            .vertices
+            .reserve(&self.device, vertices.len() as u64 * vertex_bytes)
+        {
+            self.queue
+                .write_buffer(&state.vertices.buffer, 0, bytemuck::cast_slice(vertices));
+            state.bind_group = self.gpu.scene_bind_group(
+                &self.device,
+                &state.vertices.buffer,
+                &state.instances.buffer,
+            );
+        } else {
+            let new = &vertices[first_vertex as usize..];
+            self.queue.write_buffer(
+                &state.vertices.buffer,
+                first_vertex * vertex_bytes,
+                bytemuck::cast_slice(new),
+            );
+        }
         check_scopes(out_of_memory, validation, "mesh upload")?;
         Ok(id)
     }
@@ -350,25 +393,31 @@ impl Renderer {
         let state = &mut *state;
         state.scratch.prepare(
             scenes,
-            state.meshes.ranges.len() as u32,
+            &state.catalog,
             self.width as f32 / self.height as f32,
         )?;
 
         let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let out_of_memory = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
-        let instance_count = state.scratch.instances.len() as u64;
-        if instance_count > state.instance_capacity {
-            state.instance_capacity = instance_count.next_power_of_two();
-            state.instances = create_instance_buffer(&self.device, state.instance_capacity);
+        let instances: &[u8] = bytemuck::cast_slice(&state.scratch.instances);
+        let indices: &[u8] = bytemuck::cast_slice(&state.scratch.indices);
+        if state
+            .instances
+            .reserve(&self.device, instances.len() as u64)
+        {
+            state.bind_group = self.gpu.scene_bind_group(
+                &self.device,
+                &state.vertices.buffer,
+                &state.instances.buffer,
+            );
         }
+        state.indices.reserve(&self.device, indices.len() as u64);
         self.queue
             .write_buffer(&self.gpu.scene_uniforms, 0, &state.scratch.uniforms);
-        if instance_count > 0 {
-            self.queue.write_buffer(
-                &state.instances,
-                0,
-                bytemuck::cast_slice(&state.scratch.instances),
-            );
+        if !instances.is_empty() {
+            self.queue
+                .write_buffer(&state.instances.buffer, 0, instances);
+            self.queue.write_buffer(&state.indices.buffer, 0, indices);
         }
         let commands = self.encode(scenes.len() as u32, state);
         let submission = self.queue.submit([commands]);
@@ -434,30 +483,17 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            let draws = &state.scratch.draws[state.scratch.scene_draws[layer as usize].clone()];
-            if draws.is_empty() {
+            let draws = &state.scratch.draws[layer as usize];
+            if draws.iter().all(|draw| draw.is_empty()) {
                 continue;
             }
-            pass.set_bind_group(0, &gpu.scene_bind_group, &[layer * gpu.uniform_stride]);
-            pass.set_vertex_buffer(0, state.meshes.vertices.slice(..));
-            pass.set_vertex_buffer(1, state.instances.slice(..));
-            pass.set_index_buffer(state.meshes.indices.slice(..), wgpu::IndexFormat::Uint32);
-            let mut mirrored = None;
-            for draw in draws {
-                if mirrored != Some(draw.mirrored) {
-                    mirrored = Some(draw.mirrored);
-                    pass.set_pipeline(if draw.mirrored {
-                        &gpu.mirrored_pipeline
-                    } else {
-                        &gpu.pipeline
-                    });
+            pass.set_bind_group(0, &state.bind_group, &[layer * gpu.uniform_stride]);
+            pass.set_index_buffer(state.indices.buffer.slice(..), wgpu::IndexFormat::Uint32);
+            for (draw, pipeline) in draws.iter().zip([&gpu.pipeline, &gpu.mirrored_pipeline]) {
+                if !draw.is_empty() {
+                    pass.set_pipeline(pipeline);
+                    pass.draw_indexed(draw.clone(), 0, 0..1);
                 }
-                let mesh = state.meshes.ranges[draw.mesh as usize];
-                pass.draw_indexed(
-                    mesh.first_index..mesh.first_index + mesh.index_count,
-                    mesh.base_vertex,
-                    draw.instances.clone(),
-                );
             }
         }
         if let Some(downsample) = &gpu.downsample {
@@ -595,12 +631,17 @@ fn check_scopes(
     }
 }
 
-/// Everything the renderer mutates: meshes, the instance buffer, scratch space.
+/// Everything the renderer mutates: the meshes, the per-batch buffers, scratch space.
 struct State {
-    meshes: MeshStore,
-    instances: wgpu::Buffer,
-    /// Capacity of `instances`, in instances.
-    instance_capacity: u64,
+    catalog: MeshCatalog,
+    /// Every mesh's vertices (`catalog.vertices` on the GPU).
+    vertices: GrowingBuffer,
+    /// The batch's visible instances.
+    instances: GrowingBuffer,
+    /// The batch's index lists.
+    indices: GrowingBuffer,
+    /// Uniforms, vertices and instances, bound for the scene pipelines.
+    bind_group: wgpu::BindGroup,
     scratch: Scratch,
 }
 

@@ -4,7 +4,9 @@ use glam::{Affine3A, Mat4, Vec2, Vec3, Vec4};
 
 use crate::mesh::MeshId;
 
-/// How a surface reflects light: a diffuse colour plus a small white-ish Blinn-Phong highlight.
+/// How a surface reflects light: a diffuse colour plus a small Blinn-Phong highlight in the
+/// light's colour. Lighting is evaluated at the vertices and interpolated (Gouraud shading, like
+/// the fixed-function OpenGL MuJoCo renders with).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Material {
     /// Diffuse colour, each channel 0..1: the pixel value of a surface facing a light of colour

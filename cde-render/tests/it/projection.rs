@@ -97,3 +97,31 @@ fn the_library_projection_agrees_with_the_rendered_corner() {
         "{corner} vs ({x0}, {y0})"
     );
 }
+
+#[test]
+fn a_box_cut_by_the_image_edge_keeps_its_visible_part() {
+    let fixture = fixture();
+    let (camera_z, fovy_deg) = (6.0, 20.0);
+    // The front face spans x in [-0.99, 0.01] at depth 5.5, where the image edge is at
+    // x = -5.5 tan(10 deg) = -0.97; the camera's x lies within the box, so no side face shows.
+    let center = Vec3::new(-0.49, 0.0, 0.0);
+    let camera = front_camera(camera_z).with_fovy_deg(fovy_deg);
+    let boxed = scene(
+        camera,
+        vec![instance(
+            fixture.unit_cube,
+            Mat4::from_translation(center),
+            [0.3, 0.6, 0.9],
+            5,
+        )],
+    );
+    let mask = fixture.renderer.render(&boxed).unwrap().mask_of(&[5]);
+    let (x0, y0, x1, y1) = bounds(&mask).expect("the visible half is drawn");
+    let (_, ey0, ex1, ey1) = expected_front_face(center, camera_z, fovy_deg);
+    assert_eq!(x0, 0, "the box runs off the left edge");
+    assert!(
+        x1.abs_diff(ex1) <= 1 && y0.abs_diff(ey0) <= 1 && y1.abs_diff(ey1) <= 1,
+        "({x0}, {y0}, {x1}, {y1})"
+    );
+    assert_eq!(mask.count(), (x1 + 1) * (y1 - y0 + 1));
+}
