@@ -591,19 +591,21 @@ impl Renderer {
     fn decode(&self, colors: &[u8], ids: &[u8]) -> Frame {
         let (width, height) = (self.width as usize, self.height as usize);
         let row_bytes = padded_row_bytes(self.width) as usize;
-        let mut rgb = Vec::with_capacity(width * height * 3);
-        let mut frame_ids = Vec::with_capacity(width * height);
-        for row in 0..height {
+        let mut rgb = vec![0; width * height * 3];
+        let mut frame_ids = vec![0; width * height];
+        let rows = rgb
+            .chunks_exact_mut(width * 3)
+            .zip(frame_ids.chunks_exact_mut(width));
+        for (row, (rgb_row, id_row)) in rows.enumerate() {
             let colors = &colors[row * row_bytes..][..width * 4];
-            for pixel in colors.chunks_exact(4) {
-                rgb.extend_from_slice(&pixel[..3]);
+            for (out, pixel) in rgb_row.chunks_exact_mut(3).zip(colors.chunks_exact(4)) {
+                out.copy_from_slice(&pixel[..3]);
             }
-            let ids = &ids[row * row_bytes..][..width * 4];
             // The shader writes u16 ids into a u32 target: the high half is always zero.
-            frame_ids.extend(
-                ids.chunks_exact(4)
-                    .map(|id| u16::from_le_bytes([id[0], id[1]])),
-            );
+            let ids = &ids[row * row_bytes..][..width * 4];
+            for (out, id) in id_row.iter_mut().zip(ids.chunks_exact(4)) {
+                *out = u16::from_le_bytes([id[0], id[1]]);
+            }
         }
         let rgb = Image::from_raw(self.width, self.height, 3, rgb)
             .expect("rgb holds width x height x 3 bytes by construction");
