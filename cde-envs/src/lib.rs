@@ -1,1 +1,81 @@
-//! cde-envs
+//! The five CDE tasks on Rapier: Franka Kitchen's microwave, knob, light switch and slide cabinet,
+//! and robosuite's Lift, with a Franka Panda under end-effector position control and a wrist
+//! camera drawn by `cde-render`.
+//!
+//! `cde-envs` owns the physics scenes (built from the numbers in the spec, with sources), the arm
+//! model and its controller, reset distributions, sparse success tests, scene snapshots for the
+//! renderer and the scripted reference policies. It never trains anything and never decides which
+//! masks an agent is given: observations carry the ground-truth masks, and a
+//! [`cde_core::MaskSource`] downstream degrades them.
+//!
+//! Principal types: [`TaskEnv`] (one env, a [`cde_core::Env`]), built by [`make_env`];
+//! [`BatchEnv`] (a [`cde_core::VecEnv`] stepping N envs on rayon and rendering them in one batch),
+//! built by [`make_vec_env`]; [`EnvConfig`] (every knob, serde); [`PrivilegedState`] and
+//! [`ScriptedPolicy`] (ground truth and the reference solves, [`scripted_policy`]).
+//!
+//! # Model choices
+//!
+//! - **Arm**: one reduced-coordinate multibody rooted at a fixed base: 7 revolute joints with the
+//!   Panda's limits and modified-DH offsets, 2 prismatic fingers (0-4 cm each), capsule and box
+//!   colliders following the links. Link gravity is off (the real Panda compensates gravity).
+//! - **Controller**: `(dx, dy, dz, gripper)` in `[-1, 1]^4`; the Cartesian target moves by up to
+//!   `max_displacement_m` (3 cm) per step, is clamped to the workspace box and leashed to the hand;
+//!   the hand orientation is held at the reset orientation; damped-least-squares IK (with a
+//!   null-space pull to the reset posture) gives joint targets that implicit PD servos track,
+//!   ramped over the physics substeps. Gripper -1 open, +1 closed.
+//! - **Timing**: kitchen 0.08 s per step (12.5 Hz, the kitchen's 40 x 2 ms), Lift 0.05 s (20 Hz,
+//!   robosuite); both as physics steps of 10 ms, each with 4 Rapier solver substeps. Measured
+//!   choice: 10 ms keeps the grasp and the door contacts stable at a fraction of the cost of 2 ms.
+//! - **Articulated kitchen parts** are 1-DoF multibodies, because Rapier's multibody joints carry
+//!   MuJoCo's per-DoF damping, frictionloss and armature.
+//!
+//! # Assumptions (each a config field)
+//!
+//! The kitchen resets with the same 0.02 rad joint noise as robosuite (`joint_noise_rad`; the
+//! references reset deterministically); the microwave task starts with the hand pitched 35
+//! degrees down (`reset_pitch_deg`), because with the kitchen's init orientation held the handle
+//! is out of reach; the knob task turns the top burner (`knob`); reward is 1 per successful step
+//! (`reward`), no early termination (`terminate_on_success`); Lift episodes last 250 steps
+//! (`episode_steps`). Scene details the sources leave open are listed in the `kitchen` module.
+//!
+//! # Example
+//!
+//! ```
+//! use cde_core::{Action, Env};
+//! use cde_envs::{EnvConfig, make_env, scripted_policy};
+//!
+//! let mut env = make_env("switch", &EnvConfig::without_render(), None)?;
+//! let mut policy = scripted_policy("switch")?;
+//! env.reset(7)?;
+//! let mut solved = false;
+//! for _ in 0..120 {
+//!     let action = policy.act(&env.privileged())?;
+//!     solved |= env.step(&action)?.info.success;
+//! }
+//! assert!(solved);
+//! // A NaN action never reaches the physics.
+//! assert!(env.step(&Action::new(vec![f32::NAN, 0.0, 0.0, 0.0])).is_err());
+//! # Ok::<(), cde_core::Error>(())
+//! ```
+
+mod config;
+mod controller;
+mod env;
+mod error;
+mod franka;
+mod kinematics;
+mod kitchen;
+mod policy;
+mod snapshot;
+mod tasks;
+mod vec_env;
+mod world;
+
+pub use config::{ArmConfig, Burner, CameraConfig, EnvConfig, RewardMode, WorkspaceBox};
+pub use env::{TaskEnv, make_env, scripted_policy};
+pub use error::{Error, Result};
+pub use kinematics::{ForwardKinematics, IkParams, IkSolution, PandaKinematics};
+pub use policy::{PrivilegedState, ScriptedPolicy};
+pub use snapshot::wrist_camera_pose;
+pub use vec_env::{BatchEnv, make_vec_env};
+pub use world::object_ids;

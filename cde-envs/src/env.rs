@@ -1,0 +1,415 @@
+//! `TaskEnv`: one task on Rapier behind `cde_core::Env`.
+
+use std::sync::Arc;
+
+use cde_core::{Action, Env, Image, Mask, Observation, Step, StepInfo, TaskSpec};
+use cde_render::{Frame, Renderer, Scene};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::{EnvConfig, ResolvedConfig, RewardMode};
+use crate::controller::EeController;
+use crate::error::{Error, Result};
+use crate::policy::{PrivilegedState, ScriptedPolicy};
+use crate::snapshot::{MeshTable, RenderContext, scene, wrist_camera};
+use crate::tasks::{ObjectState, Task, TaskWorld, task};
+
+/// Builds the env for a task id. `renderer` must be given when `cfg.render` is true (and must draw
+/// frames of the camera's size); envs of one process should share one renderer.
+pub fn make_env(
+    task_id: &str,
+    cfg: &EnvConfig,
+    renderer: Option<Arc<Renderer>>,
+) -> cde_core::Result<TaskEnv> {
+    let task = task(task_id, cfg.knob)?;
+    let resolved = cfg.resolve(&task.defaults())?;
+    let template = task.build(&resolved);
+    let render = render_context(&resolved, renderer, &template)?;
+    Ok(TaskEnv::from_parts(task, resolved, template, render))
+}
+
+/// The scripted reference policy of a task in its default config (waypoints over
+/// [`PrivilegedState`]); [`TaskEnv::scripted_policy`] follows the env's config.
+pub fn scripted_policy(task_id: &str) -> cde_core::Result<Box<dyn ScriptedPolicy>> {
+    Ok(task(task_id, crate::config::Burner::Top)?.scripted_policy())
+}
+
+pub(crate) fn render_context(
+    cfg: &ResolvedConfig,
+    renderer: Option<Arc<Renderer>>,
+    template: &TaskWorld,
+) -> Result<Option<RenderContext>> {
+    match (cfg.render, renderer) {
+        (true, Some(renderer)) => {
+            if renderer.width() != cfg.camera.width || renderer.height() != cfg.camera.height {
+                return Err(Error::RendererSize {
+                    renderer_width: renderer.width(),
+                    renderer_height: renderer.height(),
+                    camera_width: cfg.camera.width,
+                    camera_height: cfg.camera.height,
+                });
+            }
+            let meshes = Arc::new(MeshTable::upload(&renderer, &template.world.geometries)?);
+            Ok(Some(RenderContext { renderer, meshes }))
+        }
+        (true, None) => Err(Error::RendererMissing {
+            render: true,
+            given: "no",
+        }),
+        (false, Some(_)) => Err(Error::RendererMissing {
+            render: false,
+            given: "a",
+        }),
+        (false, None) => Ok(None),
+    }
+}
+
+/// The state of the running episode.
+struct Episode {
+    tw: TaskWorld,
+    controller: EeController,
+    step: u32,
+    succeeded: bool,
+    success: bool,
+    blown_up: bool,
+}
+
+/// What one step did to the physics, before any frame is drawn.
+pub(crate) struct Outcome {
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+/// One CDE task: a Rapier world with the Panda, the task's objects, the end-effector controller,
+/// the success test and (optionally) the wrist camera.
+pub struct TaskEnv {
+    task: Box<dyn Task>,
+    cfg: ResolvedConfig,
+    concepts: Vec<String>,
+    concept_ids: Vec<Vec<u16>>,
+    template: TaskWorld,
+    episode: Episode,
+    is_reset: bool,
+    render: Option<RenderContext>,
+}
+
+impl TaskEnv {
+    pub(crate) fn from_parts(
+        task: Box<dyn Task>,
+        cfg: ResolvedConfig,
+        template: TaskWorld,
+        render: Option<RenderContext>,
+    ) -> Self {
+        let concepts = task.spec().concept_names();
+        let concept_ids = task.concept_object_ids();
+        let tw = template.clone();
+        let controller = EeController::new(&cfg, &tw.franka, &tw.world);
+        let episode = Episode {
+            tw,
+            controller,
+            step: 0,
+            succeeded: false,
+            success: false,
+            blown_up: false,
+        };
+        TaskEnv {
+            task,
+            cfg,
+            concepts,
+            concept_ids,
+            template,
+            episode,
+            is_reset: false,
+            render,
+        }
+    }
+
+    /// The registry entry of this env's task.
+    pub fn spec(&self) -> &'static TaskSpec {
+        self.task.spec()
+    }
+
+    /// Steps per episode before truncation.
+    pub fn episode_steps(&self) -> u32 {
+        self.cfg.episode_steps
+    }
+
+    /// Control period (s) of one step.
+    pub fn control_period_s(&self) -> f32 {
+        self.cfg.control_period_s
+    }
+
+    /// Ground truth of the current state (read-only), for scripted policies and mask analysis.
+    pub fn privileged(&self) -> PrivilegedState {
+        let ep = &self.episode;
+        let (world, franka) = (&ep.tw.world, &ep.tw.franka);
+        let q = franka.joint_positions(world);
+        let object = ep.tw.object.measure(world);
+        PrivilegedState {
+            task: self.task.spec().id,
+            step: ep.step,
+            tcp_m: franka.kinematics.forward(&q).tcp.as_vec3(),
+            tcp_target_m: ep.controller.target(),
+            max_displacement_m: self.cfg.max_displacement_m,
+            finger_opening_m: franka.finger_positions(world),
+            arm_q_rad: std::array::from_fn(|i| q[i] as f32),
+            object_q: object.q,
+            object_position_m: object.position,
+            object_rotation: object.rotation,
+            grasp_point_m: object.grasp_point,
+            object_half_size_m: object.size_m,
+            success: ep.success,
+            succeeded: ep.succeeded,
+        }
+    }
+
+    /// The scripted reference policy of this env's task and config (e.g. the configured burner).
+    pub fn scripted_policy(&self) -> Box<dyn ScriptedPolicy> {
+        self.task.scripted_policy()
+    }
+
+    /// Object ids that make up each concept's mask, in the order of [`Env::concepts`].
+    pub fn concept_object_ids(&self) -> &[Vec<u16>] {
+        &self.concept_ids
+    }
+
+    /// The renderer scene of the current state (wrist camera), or `None` without a renderer.
+    pub fn scene(&self) -> Option<Scene> {
+        let ctx = self.render.as_ref()?;
+        let camera = wrist_camera(
+            &self.episode.tw.world,
+            &self.episode.tw.franka,
+            &self.cfg.camera,
+        );
+        Some(scene(&self.episode.tw.world, &ctx.meshes, camera))
+    }
+
+    pub(crate) fn render_context(&self) -> Option<&RenderContext> {
+        self.render.as_ref()
+    }
+
+    /// Starts an episode without drawing a frame.
+    pub(crate) fn reset_state(&mut self, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut tw = self.template.clone();
+        self.task.randomize(&mut tw, &mut rng, &self.cfg);
+        let controller = EeController::new(&self.cfg, &tw.franka, &tw.world);
+        let object = tw.object.measure(&tw.world);
+        let success = self.task.is_success(&object);
+        self.episode = Episode {
+            tw,
+            controller,
+            step: 0,
+            succeeded: success,
+            success,
+            blown_up: false,
+        };
+        self.is_reset = true;
+    }
+
+    /// Advances the physics by one control period without drawing a frame.
+    pub(crate) fn advance(&mut self, action: &Action) -> cde_core::Result<Outcome> {
+        action.validate(self.spec().action_dim)?;
+        if !self.is_reset {
+            return Err(Error::NotReset.into());
+        }
+        let ep = &mut self.episode;
+        if ep.blown_up {
+            // The episode already ended; stay put until the caller resets.
+            return Ok(Outcome {
+                reward: 0.0,
+                terminated: false,
+                truncated: true,
+                info: StepInfo {
+                    success: false,
+                    physics_blowup: true,
+                },
+            });
+        }
+        let plan = ep
+            .controller
+            .plan(action.as_slice(), &ep.tw.franka, &ep.tw.world);
+        ep.tw
+            .franka
+            .set_finger_target(&mut ep.tw.world, plan.finger_m);
+        let n = self.cfg.physics_substeps;
+        for k in 0..n {
+            ep.tw
+                .franka
+                .set_arm_targets(&mut ep.tw.world, &plan.at(k, n), plan.velocity());
+            ep.tw.world.step();
+            if ep.tw.world.is_blown_up() {
+                ep.blown_up = true;
+                break;
+            }
+        }
+        ep.step += 1;
+        let object: ObjectState = ep.tw.object.measure(&ep.tw.world);
+        let success = !ep.blown_up && object_is_finite(&object) && self.task.is_success(&object);
+        let first_success = success && !ep.succeeded;
+        ep.success = success;
+        ep.succeeded |= success;
+        let reward = match self.cfg.reward {
+            RewardMode::PerStep => f32::from(u8::from(success)),
+            RewardMode::Once => f32::from(u8::from(first_success)),
+        };
+        let terminated = success && self.cfg.terminate_on_success;
+        let truncated = !terminated && (ep.blown_up || ep.step >= self.cfg.episode_steps);
+        if ep.blown_up {
+            tracing::warn!(
+                task = self.task.spec().id,
+                step = ep.step,
+                "physics state went non-finite; episode truncated"
+            );
+        }
+        Ok(Outcome {
+            reward,
+            terminated,
+            truncated,
+            info: StepInfo {
+                success,
+                physics_blowup: ep.blown_up,
+            },
+        })
+    }
+
+    /// The observation of the current state given its rendered frame (or none).
+    pub(crate) fn observation(&self, frame: Option<Frame>) -> Observation {
+        let ep = &self.episode;
+        let (width, height) = (self.cfg.camera.width, self.cfg.camera.height);
+        let tcp = ep
+            .tw
+            .franka
+            .kinematics
+            .forward(&ep.tw.franka.joint_positions(&ep.tw.world))
+            .tcp
+            .as_vec3();
+        let ee_pos = if tcp.is_finite() {
+            tcp.to_array()
+        } else {
+            [0.0; 3]
+        };
+        let (rgb, masks) = match frame {
+            Some(frame) => {
+                let masks = self
+                    .concept_ids
+                    .iter()
+                    .map(|ids| frame.mask_of(ids))
+                    .collect();
+                (frame.rgb, masks)
+            }
+            None => (
+                Image::new(width, height, 3),
+                self.concept_ids
+                    .iter()
+                    .map(|_| Mask::new(width, height))
+                    .collect(),
+            ),
+        };
+        Observation {
+            rgb,
+            masks,
+            ee_pos,
+            success: ep.success,
+        }
+    }
+
+    /// Renders the current state if this env renders (a blown-up state is not drawn).
+    fn render_frame(&self) -> cde_core::Result<Option<Frame>> {
+        if self.episode.blown_up {
+            return Ok(None);
+        }
+        match (self.render.as_ref(), self.scene()) {
+            (Some(ctx), Some(scene)) => Ok(Some(ctx.renderer.render(&scene).map_err(Error::from)?)),
+            _ => Ok(None),
+        }
+    }
+
+    pub(crate) fn is_blown_up(&self) -> bool {
+        self.episode.blown_up
+    }
+
+    #[cfg(test)]
+    pub(crate) fn world_mut_for_test(&mut self) -> &mut crate::world::World {
+        &mut self.episode.tw.world
+    }
+}
+
+fn object_is_finite(object: &ObjectState) -> bool {
+    object.q.is_finite() && object.position.is_finite()
+}
+
+impl Env for TaskEnv {
+    fn action_dim(&self) -> usize {
+        self.spec().action_dim
+    }
+
+    fn concepts(&self) -> &[String] {
+        &self.concepts
+    }
+
+    fn reset(&mut self, seed: u64) -> cde_core::Result<Observation> {
+        self.reset_state(seed);
+        let frame = self.render_frame()?;
+        Ok(self.observation(frame))
+    }
+
+    fn step(&mut self, action: &Action) -> cde_core::Result<Step> {
+        let outcome = self.advance(action)?;
+        let frame = self.render_frame()?;
+        let obs = self.observation(frame);
+        Ok(Step {
+            obs,
+            reward: outcome.reward,
+            terminated: outcome.terminated,
+            truncated: outcome.truncated,
+            info: outcome.info,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    #[test]
+    fn a_nan_velocity_ends_the_episode_with_a_flag() {
+        let mut env = make_env("switch", &EnvConfig::without_render(), None).unwrap();
+        env.reset(3).unwrap();
+        let world = env.world_mut_for_test();
+        let (handle, _) = world.bodies.iter().find(|(_, rb)| rb.is_dynamic()).unwrap();
+        world.bodies[handle].set_linvel(Vec3::splat(f32::NAN), true);
+        let step = env.step(&Action::new(vec![0.0; 4])).unwrap();
+        assert!(step.info.physics_blowup);
+        assert!(step.truncated && !step.terminated);
+        assert_eq!(step.reward, 0.0);
+        assert!(step.obs.ee_pos.iter().all(|v| v.is_finite()));
+        // The env stays ended until reset, then runs again.
+        assert!(
+            env.step(&Action::new(vec![0.0; 4]))
+                .unwrap()
+                .info
+                .physics_blowup
+        );
+        env.reset(3).unwrap();
+        assert!(
+            !env.step(&Action::new(vec![0.0; 4]))
+                .unwrap()
+                .info
+                .physics_blowup
+        );
+    }
+
+    #[test]
+    fn step_before_reset_is_an_error() {
+        let mut env = make_env("lift", &EnvConfig::without_render(), None).unwrap();
+        let err = env
+            .step(&Action::new(vec![0.0; 4]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("call reset(seed) first"), "{err}");
+    }
+}

@@ -1,0 +1,582 @@
+//! The Franka Kitchen scene shared by the microwave, knob, switch and cabinet tasks.
+//!
+//! Positions, joint ranges and joint dynamics follow spec sections 3.1-3.3 (Gymnasium-Robotics /
+//! relay-policy-learning kitchen XML, world `z` up, robot base at (0, 0, 1.8) turned +90 degrees so
+//! that the robot looks along world `+y` at the appliances). The STL visual meshes are replaced by
+//! the primitives of the collision model. Kitchen parts collide with the robot but never with each
+//! other (`contype=0 conaffinity=1`).
+//!
+//! ASSUMPTIONS (not in the sources, chosen here): the stove front that carries the knobs and the
+//! light switch is a box whose face is the plane `y = 0.69` from the counter (z 1.6) to z 2.40; the
+//! two knobs no task turns (1 and 3) sit 11.4 cm right of knobs 2 and 4 and are fixed; a knob's grip
+//! bar is vertical at angle 0; the hinge cabinet doors are fixed; the kettle is left out.
+
+use glam::{DAffine3, DVec3, Quat, Vec3};
+use rapier3d::prelude::*;
+
+use crate::franka::{Joint1, JointKind, articulate};
+use crate::world::{Geometry, Paint, Part, World, object_ids};
+
+/// Robot base (link 0) in the world [GR-xml]: on a pedestal, turned +90 degrees about `z`.
+pub const ROBOT_BASE_M: [f64; 3] = [0.0, 0.0, 1.8];
+/// Robot base yaw (rad) [GR-xml `euler 0 0 1.57`].
+pub const ROBOT_BASE_YAW_RAD: f64 = 1.57;
+/// Kitchen `init_qpos` of the arm in the kitchen chain's joint convention [RPL-env, GR-kitchen].
+pub const KITCHEN_INIT_QPOS: [f64; 7] = [0.148, -1.768, 1.844, -2.477, 0.260, 0.713, 1.595];
+/// Kitchen finger opening at init (m, each; the XML's 0.048/0.037 exceed the 0.04 range and are
+/// clamped) [RPL-env].
+pub const KITCHEN_INIT_FINGER_M: f32 = 0.037;
+/// Tool point of the kitchen: site `end_effector` at link 7 + 0.210 m, i.e. 0.103 m past the hand.
+pub const KITCHEN_TCP_OFFSET_M: f64 = 0.210 - crate::kinematics::FLANGE_M;
+
+/// The kitchen `init_qpos` in the standard Panda convention used by [`crate::kinematics`]: the
+/// kitchen chain's joint-6 zero is 90 degrees off and its link 7 is turned +45 degrees, which puts
+/// the same hand pose at `q6 + pi/2`, `q7 + pi/4` (spec section 2, derived). Joint 2 is clamped into
+/// the standard limit (the XML value lies 5 mrad past it).
+pub fn kitchen_init_q_standard() -> [f64; 7] {
+    let mut q = KITCHEN_INIT_QPOS;
+    q[5] += std::f64::consts::FRAC_PI_2;
+    q[6] += std::f64::consts::FRAC_PI_4;
+    crate::kinematics::clamp_to_limits(&q, 0.01)
+}
+
+/// World-from-link-0 of the kitchen robot.
+pub fn robot_base() -> DAffine3 {
+    DAffine3::from_translation(DVec3::from(ROBOT_BASE_M))
+        * DAffine3::from_rotation_z(ROBOT_BASE_YAW_RAD)
+}
+
+// ---- Microwave [RPL-assets microwave_chain, GR-xml; spec 3.1-3.3, 4.1] ----
+/// Door hinge (world, m).
+pub const MICROWAVE_HINGE_M: [f32; 3] = [-1.128, 0.455, 1.792];
+/// Microwave yaw (rad): the door's closed plane is turned 0.3 rad about `z`.
+pub const MICROWAVE_YAW_RAD: f32 = 0.3;
+/// Door range (rad): negative opens towards the robot.
+pub const MICROWAVE_RANGE_RAD: [f32; 2] = [-2.094, 0.0];
+/// Handle centre in the door frame (m).
+pub const MICROWAVE_HANDLE_IN_DOOR_M: [f32; 3] = [0.475, -0.108, 0.0];
+const MICROWAVE_DAMPING: f32 = 2.0;
+const MICROWAVE_FRICTION: f32 = 2.0;
+const MICROWAVE_ARMATURE: f32 = 0.01;
+const MICROWAVE_DOOR_MASS_KG: f32 = 1.0;
+
+// ---- Knobs [RPL-assets oven_chain; spec 3.1-3.3, 4.2] ----
+/// Knob body centres on the stove front (world, m): knob 4 (top burner) and knob 2 (bottom).
+pub const KNOB_TOP_M: [f32; 3] = [-0.256, 0.678, 2.340];
+/// Knob 2 (bottom burner).
+pub const KNOB_BOTTOM_M: [f32; 3] = [-0.256, 0.678, 2.226];
+/// Knob range (rad), about world `-y`.
+pub const KNOB_RANGE_RAD: [f32; 2] = [-1.57, 0.0];
+/// Grip bar half-extents in the knob frame (knob `z` = world `-y`, bar along knob `y` = world `z`).
+pub const KNOB_BAR_HALF_M: [f32; 3] = [0.014, 0.048, 0.018];
+/// Grip bar centre along the knob's `z` (m).
+pub const KNOB_BAR_Z_M: f32 = 0.038;
+const KNOB_DAMPING: f32 = 2.0;
+const KNOB_ARMATURE: f32 = 0.001;
+const KNOB_MASS_KG: f32 = 0.01;
+/// Horizontal spacing to knobs 1 and 3 (ASSUMPTION, m).
+const KNOB_COLUMN_SPACING_M: f32 = 0.114;
+
+// ---- Light switch [RPL-assets; spec 3.2-3.3, 4.3] ----
+/// Vertical pivot of the lever (world, m).
+pub const SWITCH_PIVOT_M: [f32; 3] = [-0.400, 0.691, 2.28];
+/// Lever capsule centre from the pivot (m).
+pub const SWITCH_LEVER_CENTRE_M: [f32; 3] = [0.026, -0.065, 0.0];
+/// Lever capsule axis (unit, pointing away from the pivot); from `euler -1.57 -0.4 0`.
+pub const SWITCH_LEVER_AXIS: [f32; 3] = [0.3894, -0.9211, 0.0];
+/// Lever capsule half-length and radius (m).
+pub const SWITCH_LEVER_HALF_M: f32 = 0.03;
+/// Lever capsule radius (m).
+pub const SWITCH_LEVER_RADIUS_M: f32 = 0.021;
+/// Lever range (rad) about `z`.
+pub const SWITCH_RANGE_RAD: [f32; 2] = [-0.7, 0.0];
+const SWITCH_DAMPING: f32 = 2.0;
+const SWITCH_FRICTION: f32 = 1.0;
+const SWITCH_ARMATURE: f32 = 0.001;
+const SWITCH_MASS_KG: f32 = 0.05;
+
+// ---- Slide cabinet [RPL-assets slidecabinet; spec 3.1-3.3, 4.4] ----
+/// Sliding door body (world, m).
+pub const SLIDE_DOOR_M: [f32; 3] = [0.075, 0.730, 2.60];
+/// Door panel half-extents (m).
+pub const SLIDE_DOOR_HALF_M: [f32; 3] = [0.225, 0.03, 0.195];
+/// Handle (vertical cylinder) centre in the door frame (m).
+pub const SLIDE_HANDLE_IN_DOOR_M: [f32; 3] = [-0.183, -0.123, 0.0];
+/// Handle radius and half-length (m).
+pub const SLIDE_HANDLE_RADIUS_M: f32 = 0.022;
+const SLIDE_HANDLE_HALF_M: f32 = 0.159;
+/// Slide range along world `+x` (m).
+pub const SLIDE_RANGE_M: [f32; 2] = [0.0, 0.44];
+const SLIDE_DAMPING: f32 = 2.0;
+const SLIDE_FRICTION: f32 = 2.0;
+const SLIDE_ARMATURE: f32 = 0.01;
+const SLIDE_DOOR_MASS_KG: f32 = 1.0;
+
+// ---- Furniture (ASSUMPTIONS where the sources give no number) ----
+/// Counter top height (m) [RPL-assets counters: box top 1.57 + 0.03].
+pub const COUNTER_TOP_Z_M: f32 = 1.60;
+/// Stove front plane `y` (m), carrying the knobs and the switch (ASSUMPTION).
+pub const STOVE_FRONT_Y_M: f32 = 0.69;
+const STOVE_TOP_Z_M: f32 = 2.40;
+const WALL_Y_M: f32 = 1.33;
+
+const WOOD: Paint = Paint::matte(0.45, 0.30, 0.18);
+const COUNTER: Paint = Paint::matte(0.55, 0.55, 0.52);
+const WALL: Paint = Paint::matte(0.80, 0.78, 0.72);
+const FLOOR: Paint = Paint::matte(0.35, 0.33, 0.30);
+const STEEL: Paint = Paint::glossy(0.62, 0.63, 0.65);
+const DARK: Paint = Paint::matte(0.10, 0.10, 0.11);
+const GLASS: Paint = Paint::glossy(0.15, 0.17, 0.20);
+const KNOB_PAINT: Paint = Paint::glossy(0.85, 0.85, 0.80);
+const SWITCH_PAINT: Paint = Paint::glossy(0.90, 0.72, 0.20);
+const HANDLE: Paint = Paint::glossy(0.75, 0.75, 0.78);
+const CABINET_DOOR: Paint = Paint::matte(0.72, 0.55, 0.35);
+
+/// The articulated parts of a built kitchen.
+#[derive(Clone, Debug)]
+pub struct Kitchen {
+    /// Microwave door hinge (rad, 0 closed, negative open).
+    pub microwave: Joint1,
+    /// Microwave door body.
+    pub microwave_door: RigidBodyHandle,
+    /// Knob 4 (top burner).
+    pub knob_top: Joint1,
+    /// Knob 4 body.
+    pub knob_top_body: RigidBodyHandle,
+    /// Knob 2 (bottom burner).
+    pub knob_bottom: Joint1,
+    /// Knob 2 body.
+    pub knob_bottom_body: RigidBodyHandle,
+    /// Light switch lever (rad, 0 off, negative on).
+    pub switch: Joint1,
+    /// Lever body.
+    pub switch_body: RigidBodyHandle,
+    /// Slide cabinet door (m along world `+x`).
+    pub slide: Joint1,
+    /// Slide door body.
+    pub slide_body: RigidBodyHandle,
+}
+
+fn fixed_at(world: &mut World, position: Vec3, rotation: Quat) -> RigidBodyHandle {
+    world.add_body(RigidBodyBuilder::fixed().pose(Pose::from_parts(position, rotation)))
+}
+
+fn moving_at(world: &mut World, position: Vec3, rotation: Quat) -> RigidBodyHandle {
+    world.add_body(
+        RigidBodyBuilder::dynamic()
+            .pose(Pose::from_parts(position, rotation))
+            .can_sleep(true),
+    )
+}
+
+/// A box given by its corners, as a scene part of the furniture.
+fn slab(lo: [f32; 3], hi: [f32; 3], paint: Paint, object_id: u16) -> Part {
+    let (lo, hi) = (Vec3::from(lo), Vec3::from(hi));
+    let half = 0.5 * (hi - lo);
+    Part::scene(
+        Geometry::cuboid(half.x, half.y, half.z),
+        0.5 * (lo + hi),
+        paint,
+        object_id,
+    )
+}
+
+/// A capsule part between two points of a body frame.
+fn rod(a: Vec3, b: Vec3, radius: f32, paint: Paint, object_id: u16) -> Part {
+    let (geometry, position, rotation) = crate::franka::capsule_between(a, b, radius);
+    Part::scene(geometry, position, paint, object_id).rotated(rotation)
+}
+
+/// Builds the fixed furniture and the articulated parts into `world`.
+pub fn build_kitchen(world: &mut World) -> Kitchen {
+    // ---- Fixed geometry ----
+    let room = fixed_at(world, Vec3::ZERO, Quat::IDENTITY);
+    let furniture = object_ids::FURNITURE;
+    let floor_geometry = Geometry::cuboid(2.5, 2.5, 0.01);
+    world.add_visual(
+        room,
+        glam::Affine3A::from_translation(Vec3::new(-0.2, 0.5, -0.01)),
+        &floor_geometry,
+        FLOOR,
+        furniture,
+    );
+    let pedestal = Geometry::Cylinder {
+        half_height: 0.9,
+        radius: 0.12,
+    };
+    world.add_visual(
+        room,
+        glam::Affine3A::from_rotation_translation(
+            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            Vec3::new(0.0, 0.0, 0.9),
+        ),
+        &pedestal,
+        STEEL,
+        furniture,
+    );
+    world.add_part(
+        room,
+        slab(
+            [-1.3, 0.3, 0.0],
+            [0.9, WALL_Y_M, COUNTER_TOP_Z_M],
+            COUNTER,
+            furniture,
+        ),
+    );
+    world.add_part(
+        room,
+        slab(
+            [-1.5, WALL_Y_M, 0.0],
+            [1.1, WALL_Y_M + 0.1, 3.4],
+            WALL,
+            furniture,
+        ),
+    );
+    // Stove: its front carries the knobs and the light switch; the slide cabinet hangs above it.
+    world.add_part(
+        room,
+        slab(
+            [-0.46, STOVE_FRONT_Y_M, COUNTER_TOP_Z_M],
+            [0.16, WALL_Y_M, STOVE_TOP_Z_M],
+            STEEL,
+            object_ids::APPLIANCE,
+        ),
+    );
+    for (x, y) in [(-0.30, 0.90), (-0.30, 1.15), (0.0, 0.90), (0.0, 1.15)] {
+        let burner = Geometry::Cylinder {
+            half_height: 0.004,
+            radius: 0.08,
+        };
+        world.add_visual(
+            room,
+            glam::Affine3A::from_rotation_translation(
+                Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+                Vec3::new(x, y, STOVE_TOP_Z_M + 0.004),
+            ),
+            &burner,
+            DARK,
+            object_ids::APPLIANCE,
+        );
+    }
+    // Upper cabinets: slide cabinet carcass (right) and hinge cabinet with fixed doors (left).
+    world.add_part(
+        room,
+        slab(
+            [-0.16, 0.765, 2.40],
+            [0.76, WALL_Y_M, 2.80],
+            WOOD,
+            furniture,
+        ),
+    );
+    world.add_part(
+        room,
+        slab(
+            [-1.0, 0.745, 2.40],
+            [-0.20, WALL_Y_M, 2.80],
+            WOOD,
+            furniture,
+        ),
+    );
+    for hinge_x in [-0.984f32, -0.224] {
+        let centre_x = if hinge_x < -0.5 {
+            hinge_x + 0.193
+        } else {
+            hinge_x - 0.193
+        };
+        world.add_part(
+            room,
+            slab(
+                [centre_x - 0.19, 0.68, 2.40],
+                [centre_x + 0.19, 0.74, 2.80],
+                CABINET_DOOR,
+                furniture,
+            ),
+        );
+        let handle_x = if hinge_x < -0.5 { -0.683 } else { -0.526 };
+        world.add_part(
+            room,
+            rod(
+                Vec3::new(handle_x, 0.60, 2.46),
+                Vec3::new(handle_x, 0.60, 2.74),
+                0.022,
+                HANDLE,
+                furniture,
+            ),
+        );
+    }
+
+    // ---- Microwave ----
+    let mw_rot = Quat::from_rotation_z(MICROWAVE_YAW_RAD);
+    let hinge = Vec3::from(MICROWAVE_HINGE_M);
+    let shell = fixed_at(world, hinge, mw_rot);
+    let appliance = object_ids::APPLIANCE;
+    // Shell in the hinge frame: cavity x 0..0.52 behind the door (+y), control panel x 0.52..0.69.
+    world.add_part(
+        shell,
+        slab([0.0, 0.0, 0.165], [0.69, 0.44, 0.185], STEEL, appliance),
+    );
+    world.add_part(
+        shell,
+        slab([0.0, 0.0, -0.185], [0.69, 0.44, -0.165], STEEL, appliance),
+    );
+    world.add_part(
+        shell,
+        slab([0.0, 0.0, -0.165], [0.02, 0.44, 0.165], STEEL, appliance),
+    );
+    world.add_part(
+        shell,
+        slab([0.0, 0.42, -0.165], [0.69, 0.44, 0.165], STEEL, appliance),
+    );
+    world.add_part(
+        shell,
+        slab([0.52, 0.0, -0.165], [0.69, 0.42, 0.165], DARK, appliance),
+    );
+    let door = moving_at(world, hinge, mw_rot);
+    world.add_part(
+        door,
+        slab(
+            [0.0, -0.05, -0.185],
+            [0.518, -0.002, 0.185],
+            GLASS,
+            object_ids::MICROWAVE_DOOR,
+        )
+        .with_mass(0.8 * MICROWAVE_DOOR_MASS_KG),
+    );
+    let handle_id = object_ids::MICROWAVE_HANDLE;
+    let h = Vec3::from(MICROWAVE_HANDLE_IN_DOOR_M);
+    let handle_mass = 0.2 * MICROWAVE_DOOR_MASS_KG / 3.0;
+    world.add_part(
+        door,
+        rod(
+            h - Vec3::new(0.0, 0.0, 0.13),
+            h + Vec3::new(0.0, 0.0, 0.13),
+            0.02,
+            HANDLE,
+            handle_id,
+        )
+        .with_mass(handle_mass),
+    );
+    for z in [-0.1f32, 0.1] {
+        world.add_part(
+            door,
+            rod(
+                Vec3::new(h.x, -0.05, z),
+                Vec3::new(h.x, h.y, z),
+                0.015,
+                HANDLE,
+                handle_id,
+            )
+            .with_mass(handle_mass),
+        );
+    }
+    let microwave = articulate(
+        world,
+        shell,
+        door,
+        Vec3::Z,
+        JointKind::Revolute,
+        MICROWAVE_RANGE_RAD,
+    );
+    microwave.set_dynamics(
+        world,
+        MICROWAVE_DAMPING,
+        MICROWAVE_FRICTION,
+        MICROWAVE_ARMATURE,
+    );
+
+    // ---- Knobs: knob frame z = world -y (towards the robot), y = world +z ----
+    let knob_rot = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+    let knob_at = |world: &mut World, centre: Vec3, object_id: u16, articulated: bool| {
+        let anchor = fixed_at(world, centre, knob_rot);
+        let body = if articulated {
+            moving_at(world, centre, knob_rot)
+        } else {
+            anchor
+        };
+        let bar = Vec3::from(KNOB_BAR_HALF_M);
+        let mass = if articulated { 0.5 * KNOB_MASS_KG } else { 0.0 };
+        world.add_part(
+            body,
+            Part::scene(
+                Geometry::Cuboid { half_extents: bar },
+                Vec3::new(0.0, 0.0, KNOB_BAR_Z_M),
+                KNOB_PAINT,
+                object_id,
+            )
+            .with_mass(mass),
+        );
+        // Disc: a cylinder along the knob's z (the renderer's and Rapier's cylinders run along y).
+        world.add_part(
+            body,
+            Part::scene(
+                Geometry::Cylinder {
+                    half_height: 0.008,
+                    radius: 0.05,
+                },
+                Vec3::new(0.0, 0.0, 0.013),
+                KNOB_PAINT,
+                object_id,
+            )
+            .rotated(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2))
+            .with_mass(mass),
+        );
+        (anchor, body)
+    };
+    let top = Vec3::from(KNOB_TOP_M);
+    let bottom = Vec3::from(KNOB_BOTTOM_M);
+    let (top_anchor, knob_top_body) = knob_at(world, top, object_ids::KNOB_TOP, true);
+    let (bottom_anchor, knob_bottom_body) = knob_at(world, bottom, object_ids::KNOB_BOTTOM, true);
+    knob_at(
+        world,
+        top + Vec3::X * KNOB_COLUMN_SPACING_M,
+        appliance,
+        false,
+    );
+    knob_at(
+        world,
+        bottom + Vec3::X * KNOB_COLUMN_SPACING_M,
+        appliance,
+        false,
+    );
+    let knob_top = articulate(
+        world,
+        top_anchor,
+        knob_top_body,
+        Vec3::Z,
+        JointKind::Revolute,
+        KNOB_RANGE_RAD,
+    );
+    let knob_bottom = articulate(
+        world,
+        bottom_anchor,
+        knob_bottom_body,
+        Vec3::Z,
+        JointKind::Revolute,
+        KNOB_RANGE_RAD,
+    );
+    for knob in [knob_top, knob_bottom] {
+        knob.set_dynamics(world, KNOB_DAMPING, 0.0, KNOB_ARMATURE);
+    }
+
+    // ---- Light switch ----
+    let pivot = Vec3::from(SWITCH_PIVOT_M);
+    let switch_anchor = fixed_at(world, pivot, Quat::IDENTITY);
+    world.add_part(
+        switch_anchor,
+        slab(
+            [-0.045, -0.002, -0.06],
+            [0.065, 0.01, 0.06],
+            Paint::matte(0.9, 0.9, 0.88),
+            object_ids::LIGHT_SWITCH,
+        ),
+    );
+    let switch_body = moving_at(world, pivot, Quat::IDENTITY);
+    let centre = Vec3::from(SWITCH_LEVER_CENTRE_M);
+    let axis = Vec3::from(SWITCH_LEVER_AXIS);
+    world.add_part(
+        switch_body,
+        rod(
+            centre - axis * SWITCH_LEVER_HALF_M,
+            centre + axis * SWITCH_LEVER_HALF_M,
+            SWITCH_LEVER_RADIUS_M,
+            SWITCH_PAINT,
+            object_ids::LIGHT_SWITCH,
+        )
+        .with_mass(SWITCH_MASS_KG),
+    );
+    world.add_part(
+        switch_body,
+        Part::scene(
+            Geometry::Cylinder {
+                half_height: 0.02,
+                radius: 0.015,
+            },
+            Vec3::ZERO,
+            SWITCH_PAINT,
+            object_ids::LIGHT_SWITCH,
+        )
+        .with_mass(0.2 * SWITCH_MASS_KG),
+    );
+    let switch = articulate(
+        world,
+        switch_anchor,
+        switch_body,
+        Vec3::Z,
+        JointKind::Revolute,
+        SWITCH_RANGE_RAD,
+    );
+    switch.set_dynamics(world, SWITCH_DAMPING, SWITCH_FRICTION, SWITCH_ARMATURE);
+
+    // ---- Slide cabinet door ----
+    let slide_at = Vec3::from(SLIDE_DOOR_M);
+    let slide_anchor = fixed_at(world, slide_at, Quat::IDENTITY);
+    let slide_body = moving_at(world, slide_at, Quat::IDENTITY);
+    let half = Vec3::from(SLIDE_DOOR_HALF_M);
+    world.add_part(
+        slide_body,
+        Part::scene(
+            Geometry::Cuboid { half_extents: half },
+            Vec3::ZERO,
+            CABINET_DOOR,
+            object_ids::SLIDE_DOOR,
+        )
+        .with_mass(0.8 * SLIDE_DOOR_MASS_KG),
+    );
+    let slide_id = object_ids::SLIDE_HANDLE;
+    let hc = Vec3::from(SLIDE_HANDLE_IN_DOOR_M);
+    world.add_part(
+        slide_body,
+        Part::scene(
+            Geometry::Cylinder {
+                half_height: SLIDE_HANDLE_HALF_M,
+                radius: SLIDE_HANDLE_RADIUS_M,
+            },
+            hc,
+            HANDLE,
+            slide_id,
+        )
+        .rotated(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2))
+        .with_mass(0.1 * SLIDE_DOOR_MASS_KG),
+    );
+    for z in [-0.12f32, 0.12] {
+        world.add_part(
+            slide_body,
+            rod(
+                Vec3::new(hc.x, -half.y, z),
+                Vec3::new(hc.x, hc.y, z),
+                0.012,
+                HANDLE,
+                slide_id,
+            )
+            .with_mass(0.05 * SLIDE_DOOR_MASS_KG),
+        );
+    }
+    let slide = articulate(
+        world,
+        slide_anchor,
+        slide_body,
+        Vec3::X,
+        JointKind::Prismatic,
+        SLIDE_RANGE_M,
+    );
+    slide.set_dynamics(world, SLIDE_DAMPING, SLIDE_FRICTION, SLIDE_ARMATURE);
+
+    Kitchen {
+        microwave,
+        microwave_door: door,
+        knob_top,
+        knob_top_body,
+        knob_bottom,
+        knob_bottom_body,
+        switch,
+        switch_body,
+        slide,
+        slide_body,
+    }
+}
+
+/// World position of the microwave handle at door angle `q` (rad).
+pub fn microwave_handle_at(q: f32) -> Vec3 {
+    Vec3::from(MICROWAVE_HINGE_M)
+        + Quat::from_rotation_z(MICROWAVE_YAW_RAD + q) * Vec3::from(MICROWAVE_HANDLE_IN_DOOR_M)
+}

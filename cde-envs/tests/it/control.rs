@@ -1,0 +1,116 @@
+//! The controller: targets inside the workspace are reached within 1 cm; the Lift grasp holds;
+//! bad actions are refused.
+
+use cde_core::{Action, Env, Error};
+use glam::Vec3;
+
+use crate::common::{ALL_TASKS, rng, state_env};
+
+/// Drives the controller target to `goal` and lets it settle; returns the final tool point error.
+fn reach(env: &mut cde_envs::TaskEnv, goal: Vec3, steps: u32) -> f32 {
+    for _ in 0..steps {
+        let s = env.privileged();
+        let d = (goal - s.tcp_target_m) / s.max_displacement_m;
+        let d = if d.abs().max_element() > 1.0 {
+            d / d.abs().max_element()
+        } else {
+            d
+        };
+        env.step(&Action::new(vec![d.x, d.y, d.z, -1.0])).unwrap();
+    }
+    (env.privileged().tcp_m - goal).length()
+}
+
+#[test]
+fn commanded_targets_in_the_workspace_are_reached_within_a_centimetre() {
+    use rand::Rng;
+    for task in ["switch", "lift"] {
+        let mut env = state_env(task);
+        let mut r = rng(5);
+        for seed in 0..4 {
+            env.reset(seed).unwrap();
+            let start = env.privileged().tcp_m;
+            // Free-space targets within 12 cm of the reset tool point (clear of the furniture).
+            let offset = Vec3::new(
+                r.random_range(-0.12..0.12),
+                r.random_range(-0.12..0.0),
+                r.random_range(-0.05..0.12),
+            );
+            let goal = start + offset;
+            let error = reach(&mut env, goal, 30);
+            assert!(
+                error < 0.01,
+                "{task} seed {seed}: target {goal} missed by {error} m"
+            );
+        }
+    }
+}
+
+#[test]
+fn lift_grasp_holds_the_cube_for_two_seconds() {
+    let mut env = state_env("lift");
+    env.reset(11).unwrap();
+    let cube = env.privileged().grasp_point_m;
+    reach(&mut env, cube + Vec3::new(0.0, 0.0, 0.08), 20);
+    reach(&mut env, cube, 20);
+    for _ in 0..8 {
+        env.step(&Action::new(vec![0.0, 0.0, 0.0, 1.0])).unwrap();
+    }
+    // Lift 20 cm.
+    let lifted = env.privileged().tcp_target_m + Vec3::new(0.0, 0.0, 0.20);
+    for _ in 0..20 {
+        let s = env.privileged();
+        let d = ((lifted - s.tcp_target_m) / s.max_displacement_m)
+            .clamp(Vec3::splat(-1.0), Vec3::splat(1.0));
+        env.step(&Action::new(vec![d.x, d.y, d.z, 1.0])).unwrap();
+    }
+    let start_z = cube.z;
+    let held = env.privileged();
+    assert!(
+        held.grasp_point_m.z > start_z + 0.18,
+        "cube only at {} m after lifting 20 cm",
+        held.grasp_point_m.z
+    );
+    // Hold 2 s (40 steps of 50 ms) without dropping it.
+    let steps = (2.0 / env.control_period_s()).round() as u32;
+    for _ in 0..steps {
+        let step = env.step(&Action::new(vec![0.0, 0.0, 0.0, 1.0])).unwrap();
+        assert!(step.info.success);
+        let s = env.privileged();
+        assert!(
+            (s.grasp_point_m - s.tcp_m).length() < 0.03,
+            "cube slipped out of the hand: {:?} vs {:?}",
+            s.grasp_point_m,
+            s.tcp_m
+        );
+    }
+    assert!(env.privileged().grasp_point_m.z > start_z + 0.17);
+}
+
+#[test]
+fn bad_actions_are_errors() {
+    for task in ALL_TASKS {
+        let mut env = state_env(task);
+        env.reset(0).unwrap();
+        let err = env
+            .step(&Action::new(vec![0.0, f32::NAN, 0.0, 0.0]))
+            .unwrap_err();
+        assert!(
+            matches!(err, Error::NonFiniteAction { index: 1, .. }),
+            "{task}: {err}"
+        );
+        let err = env.step(&Action::new(vec![0.0; 3])).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                Error::ActionLength {
+                    expected: 4,
+                    got: 3
+                }
+            ),
+            "{task}: {err}"
+        );
+        // Out-of-box values are clipped, not refused.
+        env.step(&Action::new(vec![5.0, -5.0, 2.0, 9.0])).unwrap();
+    }
+}
