@@ -136,6 +136,23 @@ impl Shift {
     }
 }
 
+/// `dst.fill(value)` for the few border pixels of a shift (at most [`RANDOM_SHIFT_PAD`]) with
+/// fixed-size stores: a `fill` of a run-time length becomes a `memset` call, and one call per row
+/// made up a fifth of the sampling time.
+#[inline(always)]
+fn fill_border(dst: &mut [u8], value: u8) {
+    macro_rules! fixed {
+        ($($n:literal)*) => {
+            match dst.len() {
+                0 => {}
+                $($n => *<&mut [u8; $n]>::try_from(dst).expect("length checked") = [value; $n],)*
+                _ => dst.fill(value),
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8);
+}
+
 /// Shifts one row: `out[j] = row[clamp(j + dx, 0, W - 1)]`.
 #[inline]
 fn shift_row(row: &[u8], dx: isize, out: &mut [u8]) {
@@ -143,10 +160,10 @@ fn shift_row(row: &[u8], dx: isize, out: &mut [u8]) {
     if dx >= 0 {
         let dx = (dx as usize).min(width - 1);
         out[..width - dx].copy_from_slice(&row[dx..]);
-        out[width - dx..].fill(row[width - 1]);
+        fill_border(&mut out[width - dx..], row[width - 1]);
     } else {
         let dx = ((-dx) as usize).min(width - 1);
-        out[..dx].fill(row[0]);
+        fill_border(&mut out[..dx], row[0]);
         out[dx..].copy_from_slice(&row[..width - dx]);
     }
 }
@@ -169,20 +186,14 @@ fn shift_rows(rows: &[u8], width: usize, dx: isize, out: &mut [u8]) {
         out[..last].copy_from_slice(&rows[d..last + d]);
         out[last..last + width - d].copy_from_slice(&rows[last + d..]);
         for (out_row, row) in out.chunks_exact_mut(width).zip(rows.chunks_exact(width)) {
-            let edge = row[width - 1];
-            for pixel in &mut out_row[width - d..] {
-                *pixel = edge;
-            }
+            fill_border(&mut out_row[width - d..], row[width - 1]);
         }
     } else {
         // out[i][j] = rows[i][j - d] for j >= d: out[k] = rows[k - d] across rows.
         out[width..].copy_from_slice(&rows[width - d..rows.len() - d]);
         out[d..width].copy_from_slice(&rows[..width - d]);
         for (out_row, row) in out.chunks_exact_mut(width).zip(rows.chunks_exact(width)) {
-            let edge = row[0];
-            for pixel in &mut out_row[..d] {
-                *pixel = edge;
-            }
+            fill_border(&mut out_row[..d], row[0]);
         }
     }
 }
