@@ -7,6 +7,8 @@
 //! - `replay/sample_fresh_batch/256`: `sample`, allocating a new ~45 MB batch every call.
 //! - `replay/copy_floor/256`: the same bytes moved with no crop, stacking or unpacking: the
 //!   memory-bandwidth floor of this machine, for reading the three numbers above.
+//! - `replay/finish_episode_to_disk/280`: what crash safety costs per finished episode (the
+//!   collection loop pays it once per 280 env steps).
 //!
 //! Target: well under 10 ms per batch (a DrQ-v2 update on the CPU takes far longer). The memory
 //! a buffer takes is printed before the timings: measured for the 100k buffer, computed for the
@@ -149,9 +151,42 @@ fn sampling(c: &mut Criterion) {
     group.finish();
 }
 
+/// The price of crash safety: storing a finished 280-step episode in a persisted buffer (encode,
+/// CRC-32, write 6.2 MB to a temporary file, fsync, rename, fsync the folder, evict the oldest).
+fn persisting(c: &mut Criterion) {
+    let run_dir = std::env::temp_dir().join(format!("cde-bench-replay-{}", std::process::id()));
+    let (mut buffer, _) = ReplayBuffer::open(spec(4 * EPISODE_STEPS), &run_dir).expect("temp dir is writable");
+    let source = filled_buffer(EPISODE_STEPS);
+    let stored = source.episodes().next().expect("one episode");
+    let first = stored.frame(0);
+    let first_masks = [stored.mask(0, 0)];
+    let mut template = buffer
+        .start_episode(FrameRecord::new(&first, &first_masks, stored.ee_pos(0)))
+        .expect("frame matches the spec");
+    for t in 1..=stored.num_steps() {
+        let (rgb, masks) = (stored.frame(t), [stored.mask(t, 0)]);
+        let record = FrameRecord::new(&rgb, &masks, stored.ee_pos(t));
+        template.push(stored.action(t), stored.reward(t), false, record).expect("step matches the spec");
+    }
+    let mut group = c.benchmark_group("replay");
+    group.throughput(Throughput::Elements(EPISODE_STEPS as u64));
+    group.bench_function(format!("finish_episode_to_disk/{EPISODE_STEPS}"), |b| {
+        b.iter_batched(
+            || template.clone(),
+            |episode| {
+                buffer.finish_episode(episode).expect("disk write");
+            },
+            criterion::BatchSize::LargeInput,
+        )
+    });
+    group.finish();
+    drop(buffer);
+    std::fs::remove_dir_all(&run_dir).expect("bench temp dir can be removed");
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(30);
-    targets = sampling
+    targets = sampling, persisting
 }
 criterion_main!(benches);
