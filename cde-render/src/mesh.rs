@@ -15,9 +15,10 @@ const ROUND_SEGMENTS: u32 = 16;
 
 /// A primitive shape, in its local frame, to be uploaded once with `Renderer::upload_mesh`.
 ///
-/// Sizes are in metres. Round shapes have their axis along local +Y. Prefer few meshes scaled by
-/// `Instance::world_from_local` (a unit `Cuboid` serves every box) over one mesh per object: the
-/// renderer draws all instances of a mesh in one call.
+/// Sizes are in metres. Round shapes have their axis along local +Y. A mesh serves any number of
+/// instances, and `Instance::world_from_local` may scale it: a unit `Cuboid` can serve every box
+/// (non-uniform scaling distorts the caps of capsules, so those need one mesh per size). How many
+/// meshes a scene uses does not change its cost: a scene is drawn in one call.
 #[derive(Clone, Debug, PartialEq)]
 pub enum MeshDesc {
     /// A box centred on the origin.
