@@ -102,7 +102,8 @@ impl TrainConfig {
         agent.image_size = self.run.image_size as usize;
         agent.frame_stack = self.run.frame_stack;
         agent.action_dim = task.action_dim;
-        agent.num_concepts = if agent.method.uses_masks() { task.concepts.len() } else { 0 };
+        // The replay stores every concept's mask whatever the method; methods that read none ignore them.
+        agent.num_concepts = task.concepts.len();
         agent.num_expl_steps = self.run.num_expl_steps;
         agent.validate().context("[agent]")?;
         if self.env.camera.width != self.run.image_size || self.env.camera.height != self.run.image_size {
@@ -149,7 +150,7 @@ mod tests {
         let overrides = ["run.task=knob".to_owned(), "agent.method=rgb".to_owned(), "run.batch_size=64".to_owned()];
         let config = TrainConfig::resolve(Preset::Quick, None, &overrides).unwrap();
         assert_eq!((config.run.task.as_str(), config.agent.method, config.run.batch_size), ("knob", Method::Rgb, 64));
-        assert_eq!(config.agent.num_concepts, 0, "plain RGB reads no masks");
+        assert_eq!(config.agent.num_concepts, 1, "the knob task names one concept");
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("config.toml");
         std::fs::write(&path, config.to_toml().unwrap()).unwrap();

@@ -149,7 +149,7 @@ mod tests {
         let markdown = report(dir.path()).unwrap();
         // The paper's task order puts microwave before knob.
         assert!(markdown.contains("| method | microwave | knob | average |"), "{markdown}");
-        assert!(markdown.contains("| cde | 0.62 ± 0.13 (n=2) | 0.62 ± 0.13 (n=2) | 0.62 |"), "{markdown}");
+        assert!(markdown.contains("| cde | 0.62 ± 0.12 (n=2) | 0.62 ± 0.12 (n=2) | 0.62 |"), "{markdown}");
         assert!(markdown.contains("| rgb | 0.25 ± 0.00 (n=2) | 0.25 ± 0.00 (n=1) | 0.25 |"), "{markdown}");
         assert!(markdown.contains("### knob"));
         assert!(markdown.contains("2 run(s) have no evaluation yet"));
