@@ -95,6 +95,12 @@ pub enum Error {
     /// Naming the concepts failed (an LLM that did not answer, an unreadable answer cache, ...).
     #[error("concepts: {0}")]
     Concepts(#[from] crate::concepts::ConceptError),
+    /// The replay buffer refused an episode, a file or a sample request.
+    #[error("replay: {0}")]
+    Replay(#[from] crate::replay::ReplayError),
+    /// A DrQ-v2 schedule string did not parse.
+    #[error("schedule: {0}")]
+    Schedule(#[from] crate::schedule::ScheduleError),
     /// An env implementation failed (physics, rendering, ...).
     #[error("env: {0}")]
     Env(#[source] Box<dyn std::error::Error + Send + Sync>),

@@ -204,6 +204,7 @@ impl Workspace {
         let mut metrics_count = 0usize;
         let (mut updates_since, mut rate_clock, mut steps_since) = (0u64, Instant::now(), 0u64);
         let mut interrupted = false;
+        let mut batch = cde_core::Batch::default();
 
         while self.state.global_step < num_train_steps {
             if stop.load(Ordering::SeqCst) {
@@ -230,7 +231,8 @@ impl Workspace {
             let masks_input = self.config.agent.method.uses_masks().then(|| stacked_masks(&mask_frames));
             let action = self.agent.act(&obs_chw, masks_input.as_deref(), self.state.global_step, false)?;
             if self.state.global_step >= run.num_seed_steps() && self.agent.should_update(self.state.global_step) && !self.replay.is_empty() {
-                let batch = self.replay.sample(run.batch_size, true, &mut self.rng)?;
+                // One batch buffer for the whole run: a batch of 256 is ~45 MB, not worth reallocating.
+                self.replay.sample_into(&mut batch, run.batch_size, true, &mut self.rng)?;
                 let metrics = self.agent.update(&batch, self.state.global_step)?;
                 accumulate(&mut metrics_sum, metrics.iter());
                 metrics_count += 1;
