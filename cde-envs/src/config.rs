@@ -118,7 +118,10 @@ pub struct EnvConfig {
     /// Physics steps per control period. `None`: 8 for the kitchen, 5 for Lift, i.e. a 10 ms
     /// physics step. Each physics step runs `solver_iterations` Rapier substeps.
     pub physics_substeps: Option<u32>,
-    /// Rapier `num_solver_iterations` (TGS-soft substeps inside one physics step).
+    /// Rapier `num_solver_iterations` (TGS-soft substeps inside one physics step). 2, measured:
+    /// Rapier rebuilds the arm's multibody mass matrix on every substep, which is most of the
+    /// step's cost; 2 substeps of 5 ms keep every scripted solve and the Lift grasp, at 4 the
+    /// physics is 1.8x slower for no gain in the tests.
     pub solver_iterations: usize,
     /// Largest end-effector displacement per step (m) for an action component of 1. `None`:
     /// kitchen 0.03 (spec 3.6: 0.02-0.03 m at 12.5 Hz), Lift 0.03.
@@ -162,7 +165,7 @@ impl Default for EnvConfig {
         EnvConfig {
             control_period_s: None,
             physics_substeps: None,
-            solver_iterations: 4,
+            solver_iterations: 2,
             max_displacement_m: None,
             target_leash_m: None,
             workspace: None,

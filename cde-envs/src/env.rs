@@ -404,6 +404,57 @@ mod tests {
     }
 
     #[test]
+    fn the_simulated_arm_matches_the_analytic_kinematics() {
+        for task in ["microwave", "lift"] {
+            let mut env = make_env(task, &EnvConfig::without_render(), None).unwrap();
+            env.reset(5).unwrap();
+            for k in 0..15 {
+                let a = [0.6 * (k as f32 * 0.7).sin(), 0.5, -0.4, 0.0];
+                env.step(&Action::new(a.to_vec())).unwrap();
+            }
+            let (world, franka) = (&env.episode.tw.world, &env.episode.tw.franka);
+            let fk = franka.kinematics.forward(&franka.joint_positions(world));
+            let sim = franka.link7_pose(world);
+            let analytic = fk.links[6];
+            assert!(
+                (sim.translation.as_dvec3() - analytic.translation).length() < 1e-4,
+                "{task}: link 7 position differs"
+            );
+            let z_sim = sim.rotation * Vec3::Z;
+            assert!(
+                (z_sim.as_dvec3() - analytic.matrix3.z_axis).length() < 1e-4,
+                "{task}: link 7 orientation differs"
+            );
+        }
+    }
+
+    #[test]
+    fn the_wrist_camera_sits_where_the_kitchen_puts_eye_in_hand() {
+        // Spec 3.7 (derived from the kitchen XML at init_qpos): camera at (-0.441, 0.013, 2.069),
+        // optical axis (0.073, 0.996, 0.052), image up ~ world +z.
+        let cfg = EnvConfig {
+            joint_noise_rad: 0.0,
+            ..EnvConfig::without_render()
+        };
+        let mut env = make_env("switch", &cfg, None).unwrap();
+        env.reset(0).unwrap();
+        let (world, franka) = (&env.episode.tw.world, &env.episode.tw.franka);
+        let camera = crate::snapshot::wrist_camera(world, franka, &env.cfg.camera);
+        let pose = camera.world_from_camera;
+        assert!(
+            (Vec3::from(pose.translation) - Vec3::new(-0.441, 0.013, 2.069)).length() < 3e-3,
+            "{:?}",
+            pose.translation
+        );
+        let axis = pose.transform_vector3(Vec3::NEG_Z);
+        // Joint 2 is clamped 15 mrad into the standard limit (kitchen_init_q_standard), which
+        // tilts the axis by about 1 degree.
+        assert!((axis - Vec3::new(0.073, 0.996, 0.052)).length() < 0.02, "{axis}");
+        assert!(pose.transform_vector3(Vec3::Y).z > 0.99);
+        assert_eq!(camera.fovy_deg, 75.0);
+    }
+
+    #[test]
     fn step_before_reset_is_an_error() {
         let mut env = make_env("lift", &EnvConfig::without_render(), None).unwrap();
         let err = env

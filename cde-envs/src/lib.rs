@@ -24,8 +24,9 @@
 //!   null-space pull to the reset posture) gives joint targets that implicit PD servos track,
 //!   ramped over the physics substeps. Gripper -1 open, +1 closed.
 //! - **Timing**: kitchen 0.08 s per step (12.5 Hz, the kitchen's 40 x 2 ms), Lift 0.05 s (20 Hz,
-//!   robosuite); both as physics steps of 10 ms, each with 4 Rapier solver substeps. Measured
-//!   choice: 10 ms keeps the grasp and the door contacts stable at a fraction of the cost of 2 ms.
+//!   robosuite); both as physics steps of 10 ms (8 and 5 per step), each with 2 Rapier solver
+//!   substeps (5 ms). Measured choice: every scripted solve and the Lift grasp hold at this rate,
+//!   and the multibody mass matrix Rapier rebuilds per substep is most of a step's cost.
 //! - **Articulated kitchen parts** are 1-DoF multibodies, because Rapier's multibody joints carry
 //!   MuJoCo's per-DoF damping, frictionloss and armature.
 //!

@@ -114,3 +114,74 @@ fn bad_actions_are_errors() {
         env.step(&Action::new(vec![5.0, -5.0, 2.0, 9.0])).unwrap();
     }
 }
+
+#[test]
+fn reward_modes_and_termination_follow_the_config() {
+    use cde_envs::{EnvConfig, RewardMode, make_env};
+    let run = |cfg: EnvConfig| {
+        let mut env = make_env("switch", &cfg, None).unwrap();
+        let mut policy = env.scripted_policy();
+        env.reset(2).unwrap();
+        let (mut total, mut success_steps, mut terminated_at) = (0.0, 0, None);
+        for t in 0..env.episode_steps() {
+            let step = env.step(&policy.act(&env.privileged()).unwrap()).unwrap();
+            total += step.reward;
+            success_steps += u32::from(step.info.success);
+            assert_eq!(step.obs.success, step.info.success);
+            if step.done() {
+                if step.terminated {
+                    terminated_at = Some(t);
+                }
+                assert!(
+                    step.terminated || t + 1 == env.episode_steps(),
+                    "an episode ends by success or by the time limit"
+                );
+                break;
+            }
+        }
+        (total, success_steps, terminated_at)
+    };
+    let (per_step, steps_in_band, end) = run(EnvConfig::without_render());
+    assert!(steps_in_band > 1 && end.is_none());
+    assert_eq!(
+        per_step, steps_in_band as f32,
+        "per-step reward pays every successful step"
+    );
+    let (once, _, _) = run(EnvConfig {
+        reward: RewardMode::Once,
+        ..EnvConfig::without_render()
+    });
+    assert_eq!(once, 1.0, "one-shot reward pays the first success only");
+    let (_, in_band, end) = run(EnvConfig {
+        terminate_on_success: true,
+        ..EnvConfig::without_render()
+    });
+    assert!(
+        end.is_some() && in_band == 1,
+        "terminate_on_success ends the episode at its first success"
+    );
+}
+
+#[test]
+fn configs_with_bad_values_or_renderers_are_refused() {
+    use cde_envs::{EnvConfig, make_env};
+    let cfg = EnvConfig {
+        physics_substeps: Some(0),
+        ..EnvConfig::without_render()
+    };
+    let err = make_env("lift", &cfg, None)
+        .err()
+        .expect("zero substeps are refused")
+        .to_string();
+    assert!(err.contains("physics_substeps"), "{err}");
+    let err = make_env("lift", &EnvConfig::default(), None)
+        .err()
+        .expect("render without a renderer")
+        .to_string();
+    assert!(err.contains("no renderer was given"), "{err}");
+    let err = make_env("kettle", &EnvConfig::without_render(), None)
+        .err()
+        .expect("unknown task")
+        .to_string();
+    assert!(err.contains("valid tasks are"), "{err}");
+}
