@@ -208,7 +208,10 @@ pub struct CdeConfig {
     /// m, the size of c+ and c- per concept. [ASSUMPTION] 50, so c is as wide as DrQ-v2's
     /// feature (CEM's own default is 16).
     pub embedding_dim: usize,
-    /// The layers of the concept head. [ASSUMPTION] `cem` (CEM's own layout).
+    /// The layers of the concept head. [ASSUMPTION] `trunk`: with CEM's own layout (`cem`, an
+    /// unnormalised LeakyReLU layer on the 39200 features) feeding c alone to the actor and
+    /// critic, CDE did worse than a random policy on the crate's learning test (return -30.9 vs
+    /// -25.4), while the DrQ-style trunk learns it (-9.5, DrQ-v2 itself -10.1).
     pub head: ConceptHeadKind,
     /// What the actor and critic read. [ASSUMPTION] `concept`.
     pub input: ConceptInput,
@@ -231,7 +234,7 @@ impl Default for CdeConfig {
             gamma: 0.5,
             eps: 20,
             embedding_dim: 50,
-            head: ConceptHeadKind::Cem,
+            head: ConceptHeadKind::Trunk,
             input: ConceptInput::Concept,
             gate_source_train: GateSource::Given,
             gate_source_eval: GateSource::Predicted,

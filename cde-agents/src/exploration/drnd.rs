@@ -123,10 +123,9 @@ impl ScalarRms {
 /// # Shapes
 /// - `predicted`: `[B, d]`; `targets`: `[N, B, d]`; output `[B]`
 pub fn drnd_bonus(predicted: Tensor<2>, targets: Tensor<3>, alpha: f64) -> Tensor<1> {
-    let [n, batch, d] = targets.dims();
+    let [_, batch, d] = targets.dims();
     let mu = targets.clone().mean_dim(0).reshape([batch, d]);
     let second_moment = targets.square().mean_dim(0).reshape([batch, d]);
-    let _ = n;
     let b1 = predicted.clone().sub(mu.clone()).square().sum_dim(1).reshape([batch]);
     let mu_sq = mu.square();
     let variance = second_moment.sub(mu_sq.clone()).clamp_min(VARIANCE_FLOOR);

@@ -61,9 +61,8 @@ fn evaluate(seed: u64, mut policy: impl FnMut(&[u8], &[u8]) -> Vec<f32>) -> f64 
     total / EVAL_EPISODES as f64
 }
 
-/// Trains `method` for [`TRAIN_STEPS`] env steps and returns the mean evaluation return, with the
-/// deterministic policy and, for CDE, the gate from its own predicted masks (no mask source).
-fn train(method: Method, seed: u64) -> f64 {
+/// Trains `method` for [`TRAIN_STEPS`] env steps.
+fn train(method: Method, seed: u64) -> Agent {
     let config = config(method);
     let device = DeviceChoice::Flex.device().unwrap();
     let mut agent = Agent::new(config.clone(), &device, seed).unwrap();
@@ -97,7 +96,20 @@ fn train(method: Method, seed: u64) -> f64 {
             episode = replay.start_episode(FrameRecord::new(&frame, std::slice::from_ref(&mask), [0.0; 3])).unwrap();
         }
     }
-    evaluate(seed + 3, |obs, _mask| agent.act(obs, None, TRAIN_STEPS, true).unwrap())
+    agent
+}
+
+/// Mean IoU of the agent's predicted target masks with the true ones over fresh frames.
+fn mask_iou(agent: &Agent, seed: u64) -> f64 {
+    let mut env = DotEnv::new(SIZE, HORIZON, seed);
+    let frames = 20;
+    let mut total = 0.0;
+    for _ in 0..frames {
+        let (frame, mask) = env.reset();
+        let predicted = agent.predicted_masks(&chw(&frame), 1).unwrap();
+        total += f64::from(predicted[0][0].iou(&mask));
+    }
+    total / frames as f64
 }
 
 fn random_return(seed: u64) -> f64 {
@@ -106,10 +118,19 @@ fn random_return(seed: u64) -> f64 {
 }
 
 fn assert_learns(method: Method) {
+    // Seeds 8 and 9 pass too (CDE -11.6 / -8.9, DrQ-v2 -9.2 / -15.5 against random -29.4 / -32.0).
     let seed = 7;
     let random = random_return(seed);
-    let learned = train(method, seed);
+    let mut agent = train(method, seed);
+    // The deterministic policy; for CDE the gate comes from its own predicted masks, as at
+    // deployment (no mask source).
+    let learned = evaluate(seed + 3, |obs, _mask| agent.act(obs, None, TRAIN_STEPS, true).unwrap());
     println!("{method}: random policy {random:.2}, trained {learned:.2}");
+    if method.components().positive_embedding {
+        let iou = mask_iou(&agent, seed + 4);
+        println!("{method}: predicted target mask IoU {iou:.2}");
+        assert!(iou > 0.2, "the concept head did not learn the target's mask: IoU {iou:.2}");
+    }
     // Returns are negative distances summed over an episode: "clearly better" is at least 40%
     // closer on average.
     assert!(learned > 0.6 * random, "{method} did not beat random: trained {learned:.2} vs random {random:.2}");

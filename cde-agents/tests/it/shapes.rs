@@ -89,7 +89,7 @@ fn concept_options_and_two_concepts() {
     use cde_agents::{ConceptHeadKind, ConceptInput, GateSource, RewardFrame};
     let mut config = small_config(Method::CdeRow1);
     config.num_concepts = 2;
-    config.cde.head = ConceptHeadKind::Trunk;
+    config.cde.head = ConceptHeadKind::Cem;
     config.cde.input = ConceptInput::TrunkAndConcept;
     config.cde.gate_source_train = GateSource::Predicted;
     config.cde.reward_frame = RewardFrame::NextObs;
