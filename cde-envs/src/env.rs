@@ -449,7 +449,10 @@ mod tests {
         let axis = pose.transform_vector3(Vec3::NEG_Z);
         // Joint 2 is clamped 15 mrad into the standard limit (kitchen_init_q_standard), which
         // tilts the axis by about 1 degree.
-        assert!((axis - Vec3::new(0.073, 0.996, 0.052)).length() < 0.02, "{axis}");
+        assert!(
+            (axis - Vec3::new(0.073, 0.996, 0.052)).length() < 0.02,
+            "{axis}"
+        );
         assert!(pose.transform_vector3(Vec3::Y).z > 0.99);
         assert_eq!(camera.fovy_deg, 75.0);
     }

@@ -37,7 +37,14 @@
 //! degrees down (`reset_pitch_deg`), because with the kitchen's init orientation held the handle
 //! is out of reach; the knob task turns the top burner (`knob`); reward is 1 per successful step
 //! (`reward`), no early termination (`terminate_on_success`); Lift episodes last 250 steps
-//! (`episode_steps`). Scene details the sources leave open are listed in the `kitchen` module.
+//! (`episode_steps`). Scene details the sources leave open (fixed, not config): the knobs and
+//! the light switch sit on a stove front at `y = 0.69` m reaching z 2.40 m; a knob's grip bar is
+//! vertical at angle 0; knobs 1 and 3, the hinge-cabinet doors are fixed; the microwave door and
+//! the slide door weigh 1 kg; the kettle and the burner/light display followers are left out; the
+//! STL meshes are replaced by the collision primitives.
+//! The concept masks follow the concept names of `cde_core::TaskSpec`: the microwave and cabinet
+//! masks cover the handle (bar and standoffs) only, not the whole door body the spec's SEAR-style
+//! body masks would (`TaskEnv::concept_object_ids` lists the ids behind each mask).
 //!
 //! # Example
 //!
@@ -46,7 +53,7 @@
 //! use cde_envs::{EnvConfig, make_env, scripted_policy};
 //!
 //! let mut env = make_env("switch", &EnvConfig::without_render(), None)?;
-//! let mut policy = scripted_policy("switch")?;
+//! let mut policy = scripted_policy("switch")?; // or env.scripted_policy(), which follows the config
 //! env.reset(7)?;
 //! let mut solved = false;
 //! for _ in 0..120 {

@@ -24,13 +24,29 @@ fn reach(env: &mut cde_envs::TaskEnv, goal: Vec3, steps: u32) -> f32 {
 #[test]
 fn commanded_targets_in_the_workspace_are_reached_within_a_centimetre() {
     use rand::Rng;
-    for task in ["switch", "lift"] {
+    let mut r = rng(5);
+    // Lift: anywhere over the table, from 5 to 35 cm above it (the workspace box without its
+    // outermost 10 cm, where the downward-pointing hand runs into the arm's reach).
+    let mut env = state_env("lift");
+    for seed in 0..6 {
+        env.reset(seed).unwrap();
+        let goal = Vec3::new(
+            r.random_range(-0.25..0.25),
+            r.random_range(-0.25..0.25),
+            r.random_range(0.85..1.15),
+        );
+        let error = reach(&mut env, goal, 40);
+        assert!(
+            error < 0.01,
+            "lift seed {seed}: target {goal} missed by {error} m"
+        );
+    }
+    // Kitchen: free space in front of the appliances, within 12 cm of the reset tool point.
+    for task in ["switch", "microwave"] {
         let mut env = state_env(task);
-        let mut r = rng(5);
-        for seed in 0..4 {
+        for seed in 0..3 {
             env.reset(seed).unwrap();
             let start = env.privileged().tcp_m;
-            // Free-space targets within 12 cm of the reset tool point (clear of the furniture).
             let offset = Vec3::new(
                 r.random_range(-0.12..0.12),
                 r.random_range(-0.12..0.0),
