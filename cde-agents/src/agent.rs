@@ -261,7 +261,7 @@ impl Agent {
     /// DrQ-v2's `step % update_every_steps == 0`: whether the training loop should sample a batch
     /// and call [`Agent::update`] at agent step `step` (once seeding is over).
     pub fn should_update(&self, step: u64) -> bool {
-        step % self.config.update_every_steps == 0
+        step.is_multiple_of(self.config.update_every_steps)
     }
 
     /// Descriptions of the exploration methods, in the order they run.

@@ -347,7 +347,7 @@ mod tests {
         let q1 = tensor2(vec![5.0, -1.0], 2, 1, &device);
         let q2 = tensor2(vec![4.0, 3.0], 2, 1, &device);
         let y = values(td_target(column(reward), column(discount), q1, q2));
-        let by_hand = [reward + discount * 4.0, reward + discount * -1.0];
+        let by_hand = [reward + discount * 4.0, reward - discount];
         for (g, e) in y.iter().zip(by_hand) {
             assert!((f64::from(*g) - e).abs() < 1e-5, "{y:?} vs {by_hand:?}");
         }
