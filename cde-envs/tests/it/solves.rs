@@ -51,6 +51,7 @@ fn random_actions_rarely_solve_the_kitchen() {
                 }
             }
         }
+        eprintln!("{task}: random actions succeeded in {successes} of 20 episodes");
         assert!(
             successes <= 1,
             "{task}: random actions succeeded in {successes} of 20 episodes"
