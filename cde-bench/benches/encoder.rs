@@ -1,0 +1,74 @@
+//! The DrQ-v2 encoder (4 convs, 32 channels, 9x84x84 -> 39200) forward and forward + backward at
+//! batch 256 and 64: the part of every update that dominates its cost on the CPU. Compare with
+//! the encoder share of `peers/drqv2_torch_update.py`'s `critic` breakdown on the same machine.
+//! `CDE_BENCH_DEVICE=wgpu` runs it on the GPU device instead of flex.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use cde_agents::burn::tensor::{Device, Tensor, TensorData};
+use cde_agents::{DeviceChoice, Encoder, EncoderConfig};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+
+fn bench_device() -> (DeviceChoice, Device) {
+    let choice: DeviceChoice = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
+    (choice, choice.device().expect("bench device"))
+}
+
+fn encoder(c: &mut Criterion) {
+    let (choice, device) = bench_device();
+    let device = device.autodiff();
+    let encoder = Encoder::new(EncoderConfig { input_channels: 9, num_filters: 32 }, &device, 0);
+    let mut group = c.benchmark_group("encoder");
+    group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
+    for batch in [64usize, 256] {
+        let pixels: Vec<f32> = (0..batch * 9 * 84 * 84).map(|i| ((i * 2654435761) >> 24) as u8 as f32).collect();
+        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 9, 84, 84]), &device.clone().without_autodiff());
+        group.throughput(Throughput::Elements(batch as u64));
+        group.bench_function(format!("{choice}/forward/{batch}x9x84x84"), |b| {
+            b.iter(|| {
+                let h = encoder.forward(Tensor::from_inner(obs.clone()));
+                black_box(h.sum().into_scalar::<f32>())
+            })
+        });
+        group.bench_function(format!("{choice}/forward_backward/{batch}x9x84x84"), |b| {
+            b.iter(|| {
+                let h = encoder.forward(Tensor::from_inner(obs.clone()));
+                let grads = h.sum().backward();
+                black_box(grads)
+            })
+        });
+    }
+    group.finish();
+}
+
+/// Where the encoder's time goes: each distinct conv on its own, forward + backward (weight and
+/// input gradients) at batch 256, to locate flex's conv backward cost.
+fn conv_layers(c: &mut Criterion) {
+    use cde_agents::burn::nn::PaddingConfig2d;
+    use cde_agents::burn::nn::conv::Conv2dConfig;
+    let (choice, device) = bench_device();
+    let device = device.autodiff();
+    let batch = 256usize;
+    let mut group = c.benchmark_group("encoder_layers");
+    group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
+    // (name, c_in, side in, stride): conv1 9 -> 32 at 84 (stride 2), conv2 32 -> 32 at 41.
+    for (name, c_in, side, stride) in [("conv1_9to32_s2", 9usize, 84usize, 2usize), ("conv2_32to32", 32, 41, 1)] {
+        let conv = Conv2dConfig::new([c_in, 32], [3, 3]).with_stride([stride, stride]).with_padding(PaddingConfig2d::Valid).init(&device);
+        let values: Vec<f32> = (0..batch * c_in * side * side).map(|i| ((i * 2654435761) >> 24) as u8 as f32 / 255.0).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(values, [batch, c_in, side, side]), &device.clone().without_autodiff());
+        group.bench_function(format!("{choice}/{name}/forward/{batch}"), |b| {
+            b.iter(|| black_box(conv.forward(Tensor::from_inner(x.clone())).sum().into_scalar::<f32>()))
+        });
+        group.bench_function(format!("{choice}/{name}/forward_backward_weights/{batch}"), |b| {
+            b.iter(|| black_box(conv.forward(Tensor::from_inner(x.clone())).sum().backward()))
+        });
+        group.bench_function(format!("{choice}/{name}/forward_backward_weights_and_input/{batch}"), |b| {
+            b.iter(|| black_box(conv.forward(Tensor::from_inner(x.clone()).require_grad()).sum().backward()))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, encoder, conv_layers);
+criterion_main!(benches);

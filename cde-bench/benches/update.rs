@@ -1,0 +1,70 @@
+//! One full agent update (critic with encoder, actor, target EMA; for CDE also concept head,
+//! decoder and the reconstruction reward) at the paper's sizes: 9x84x84 frames, repr 39200,
+//! hidden 1024, batch 256 and 64, action_dim 4. Compare updates per second with
+//! `peers/drqv2_torch_update.py --batch 256 64 --action-dim 4 --threads 2` run in the same
+//! session (the goal: >= 1.5x PyTorch's updates/s at batch 256). `CDE_BENCH_DEVICE=wgpu` runs
+//! the update on the GPU device.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use cde_agents::burn::tensor::Device;
+use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+use cde_core::Batch;
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn bench_device() -> (DeviceChoice, Device) {
+    let choice: DeviceChoice = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
+    (choice, choice.device().expect("bench device"))
+}
+
+fn batch(batch_size: usize, rng: &mut ChaCha8Rng) -> Batch {
+    let frames = batch_size * 9 * 84 * 84;
+    let masks = batch_size * 3 * 84 * 84;
+    Batch {
+        batch_size,
+        frame_stack: 3,
+        height: 84,
+        width: 84,
+        num_concepts: 1,
+        action_dim: 4,
+        obs: (0..frames).map(|_| rng.random()).collect(),
+        next_obs: (0..frames).map(|_| rng.random()).collect(),
+        obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
+        next_obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
+        action: (0..batch_size * 4).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        reward: (0..batch_size).map(|_| rng.random_range(0.0..3.0)).collect(),
+        discount: vec![0.99f32.powi(3); batch_size],
+        ee_pos: vec![0.0; batch_size * 3],
+    }
+}
+
+fn update(c: &mut Criterion) {
+    let (choice, device) = bench_device();
+    let sizes: Vec<usize> = std::env::var("CDE_BENCH_BATCHES")
+        .map(|s| s.split(',').map(|b| b.trim().parse().expect("CDE_BENCH_BATCHES: comma-separated sizes")).collect())
+        .unwrap_or_else(|_| vec![64, 256]);
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut group = c.benchmark_group("update");
+    group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
+    for method in [Method::Rgb, Method::Cde] {
+        let mut agent = Agent::new(AgentConfig::for_method(method), &device, 0).unwrap();
+        for &batch_size in &sizes {
+            let batch = batch(batch_size, &mut rng);
+            group.throughput(Throughput::Elements(1));
+            let mut step = 10_000u64;
+            group.bench_function(format!("{choice}/{method}/{batch_size}x9x84x84"), |b| {
+                b.iter(|| {
+                    step += 2;
+                    black_box(agent.update(&batch, step).unwrap())
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, update);
+criterion_main!(benches);
