@@ -37,7 +37,7 @@ impl EncoderConfig {
 /// reconstruction loss) trains it.
 #[derive(Module, Debug)]
 pub struct Encoder {
-    convs: Vec<Conv2d>,
+    pub(crate) convs: Vec<Conv2d>,
 }
 
 impl Encoder {
@@ -53,13 +53,21 @@ impl Encoder {
     /// # Shapes
     /// - `obs`: `[B, C_in, H, W]`, values 0..=255
     /// - output: `[B, F * S * S]` (39200 at 84x84), flattened channel-major like PyTorch's view
+    ///
+    /// Training uses [`Encoder::forward_taped`] and [`Encoder::backward`] instead (the same
+    /// function with a faster hand-written gradient, see `encoder_grad.rs`); this one is
+    /// differentiable by Burn's autodiff and is what acting and the tests use.
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
-        let mut x = obs.div_scalar(255.0).sub_scalar(0.5);
+        let mut x = Encoder::normalise(obs);
         for conv in &self.convs {
             x = relu(conv.forward(x));
         }
         let [batch, channels, height, width] = x.dims();
         x.reshape([batch, channels * height * width])
+    }
+
+    pub(crate) fn normalise(obs: Tensor<4>) -> Tensor<4> {
+        obs.div_scalar(255.0).sub_scalar(0.5)
     }
 }
 

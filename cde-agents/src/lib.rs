@@ -37,6 +37,7 @@ mod cde;
 mod config;
 mod device;
 mod drqv2;
+mod encoder_grad;
 mod error;
 mod exploration;
 mod init;
@@ -57,6 +58,7 @@ pub use config::{
 };
 pub use device::DeviceChoice;
 pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, normal_log_prob_and_entropy, sample_action, td_target};
+pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};
 pub use exploration::{
     Drnd, Exploration, ExplorationInput, ExplorationOutput, PixelReward, ReconstructionLoss, ReconstructionReward,

@@ -1,0 +1,169 @@
+//! The encoder's backward pass, written out by hand so that the conv weight gradient is one
+//! matrix product per layer.
+//!
+//! # Why
+//! Burn 0.22's autodiff computes a conv's weight gradient with the backend's
+//! `conv2d_weight_backward`; burn-flex keeps the generic default, which runs it as *another
+//! convolution* whose kernel is the whole output map (39x39 for DrQ-v2's second conv) over the
+//! batch-as-channels input. Its im2col has 9 columns, so the product is 32 skinny GEMMs of width 9:
+//! on the CPU the weight gradient cost 2.3-3.1x the forward pass (cde-bench `encoder_layers`).
+//! Written as `grad_W = sum_b cols(x_b) grad_out_b^T` with `cols` the 9 shifted taps of the input
+//! (im2col), it is one well-shaped batched GEMM, like PyTorch's CPU kernel.
+//!
+//! The input gradient stays Burn's `conv_transpose2d` (burn-flex: GEMM plus col2im, fast), and
+//! the ReLU and bias gradients are elementwise. The rest of the update (trunks, heads, CDE's
+//! concept model) stays on Burn's autodiff: the agent cuts the graph at the encoder output
+//! (`Tensor::from_inner(repr).require_grad()`), reads that leaf's gradient after `backward()`
+//! and hands it to [`Encoder::backward`]. `tests::matches_autodiff` checks the result against
+//! Burn's autodiff on every layer shape of the encoder.
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::activation::relu;
+use burn::tensor::module::conv_transpose2d;
+use burn::tensor::ops::ConvTransposeOptions;
+use burn::tensor::{Slice, Tensor};
+
+use crate::drqv2::Encoder;
+
+/// What [`Encoder::backward`] needs from the forward pass: the input of every conv and the output
+/// of the last one (`activations[l]` is conv `l`'s input, `activations[l + 1]` its ReLU output),
+/// all without autodiff.
+#[derive(Clone, Debug)]
+pub struct EncoderTape {
+    activations: Vec<Tensor<4>>,
+}
+
+impl Encoder {
+    /// [`Encoder::forward`] without Burn's autodiff, keeping the activations for
+    /// [`Encoder::backward`]. `obs` and the output have no autodiff association whatever the
+    /// encoder's device.
+    pub fn forward_taped(&self, obs: Tensor<4>) -> (Tensor<2>, EncoderTape) {
+        let encoder = self.valid();
+        let mut x = Encoder::normalise(obs.inner());
+        let mut activations = Vec::with_capacity(encoder.convs.len() + 1);
+        for conv in &encoder.convs {
+            activations.push(x.clone());
+            x = relu(conv.forward(x));
+        }
+        let [batch, channels, height, width] = x.dims();
+        activations.push(x.clone());
+        (x.reshape([batch, channels * height * width]), EncoderTape { activations })
+    }
+
+    /// The gradients of the encoder's parameters given the gradient of the loss with respect to
+    /// its output (`[B, repr_dim]`, as [`Encoder::forward_taped`] returned it), keyed by parameter
+    /// id as Burn's `GradientsParams::from_module` would give them.
+    pub fn backward(&self, tape: EncoderTape, grad_output: Tensor<2>) -> GradientsParams {
+        let EncoderTape { activations } = tape;
+        let mut grads = GradientsParams::new();
+        let last = activations.last().expect("a tape holds the output");
+        let mut grad = grad_output.inner().reshape(last.dims());
+        for (index, conv) in self.convs.iter().enumerate().rev() {
+            let input = &activations[index];
+            let output = &activations[index + 1];
+            // ReLU: no gradient where the output is 0 (PyTorch's threshold_backward).
+            let grad_pre = grad.mask_fill(output.clone().lower_equal_elem(0.0), 0.0);
+            let weight = conv.weight.val().inner();
+            let [c_out, _, kernel_h, kernel_w] = weight.dims();
+            if let Some(bias) = &conv.bias {
+                grads.register(bias.id, grad_pre.clone().sum_dims_squeeze::<1, usize>(&[0, 2, 3]));
+            }
+            grads.register(conv.weight.id, weight_gradient(input, &grad_pre, [kernel_h, kernel_w], conv.stride));
+            if index == 0 {
+                break; // the pixels need no gradient
+            }
+            let [_, _, in_h, in_w] = input.dims();
+            let [_, _, out_h, out_w] = grad_pre.dims();
+            let padding_out = [
+                in_h - ((out_h - 1) * conv.stride[0] + kernel_h),
+                in_w - ((out_w - 1) * conv.stride[1] + kernel_w),
+            ];
+            debug_assert_eq!(c_out, grad_pre.dims()[1]);
+            let options = ConvTransposeOptions::new(conv.stride, [0, 0], padding_out, conv.dilation, conv.groups);
+            grad = conv_transpose2d(grad_pre, weight, None, options);
+        }
+        grads
+    }
+}
+
+/// `dL/dW` of a valid (unpadded, undilated, ungrouped) conv: `[C_out, C_in, kh, kw]` from its input
+/// `[B, C_in, H, W]` and the gradient at its (pre-activation) output `[B, C_out, H', W']`.
+///
+/// `cols[b, (c, i, j), p] = x[b, c, s*p_y + i, s*p_x + j]` (im2col, built from the kh*kw strided
+/// taps), then `sum_b cols_b grad_b^T`: a batched GEMM of `[C_in*kh*kw, H'W'] x [H'W', C_out]`.
+fn weight_gradient(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2], stride: [usize; 2]) -> Tensor<4> {
+    let [batch, c_in, _, _] = input.dims();
+    let [_, c_out, out_h, out_w] = grad.dims();
+    let mut taps = Vec::with_capacity(kernel[0] * kernel[1]);
+    for i in 0..kernel[0] {
+        for j in 0..kernel[1] {
+            let rows = Slice::new(i as isize, Some((i + stride[0] * (out_h - 1) + 1) as isize), stride[0] as isize);
+            let cols = Slice::new(j as isize, Some((j + stride[1] * (out_w - 1) + 1) as isize), stride[1] as isize);
+            taps.push(input.clone().slice([Slice::full(), Slice::full(), rows, cols]));
+        }
+    }
+    let taps_per_channel = kernel[0] * kernel[1];
+    let cols: Tensor<3> = Tensor::stack::<5>(taps, 2).reshape([batch, c_in * taps_per_channel, out_h * out_w]);
+    let grad_t = grad.clone().reshape([batch, c_out, out_h * out_w]).swap_dims(1, 2);
+    // [B, C_in*k*k, C_out] summed over the batch, then to PyTorch's weight layout.
+    let per_sample = cols.matmul(grad_t);
+    per_sample.sum_dim(0).reshape([c_in * taps_per_channel, c_out]).transpose().reshape([c_out, c_in, kernel[0], kernel[1]])
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, TensorData};
+
+    use super::*;
+    use crate::drqv2::EncoderConfig;
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec().unwrap()
+    }
+
+    /// The hand-written backward equals Burn's autodiff on a small encoder with DrQ-v2's layer
+    /// pattern (stride-2 first conv, odd sizes, so output padding is exercised), for a loss that
+    /// weighs every output element differently.
+    #[test]
+    fn matches_autodiff() {
+        let device = Device::flex().autodiff();
+        let encoder = Encoder::new(EncoderConfig { input_channels: 6, num_filters: 5 }, &device, 3);
+        let (batch, side) = (3usize, 21usize);
+        let pixels: Vec<f32> = (0..batch * 6 * side * side).map(|i| ((i * 2654435761) >> 24) as u8 as f32).collect();
+        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 6, side, side]), &device.clone().without_autodiff());
+
+        let out = encoder.forward(Tensor::from_inner(obs.clone()));
+        let [_, width] = out.dims();
+        let weights: Vec<f32> = (0..batch * width).map(|i| ((i % 17) as f32 - 8.0) / 8.0).collect();
+        let weights = Tensor::<2>::from_data(TensorData::new(weights, [batch, width]), &device.clone().without_autodiff());
+        let mut autodiff = out.mul(Tensor::from_inner(weights.clone())).sum().backward();
+        let mut expected = GradientsParams::from_module(&mut autodiff, &encoder);
+
+        let (taped, tape) = encoder.forward_taped(obs);
+        let mut got = encoder.backward(tape, weights.clone());
+        assert_eq!(got.len(), expected.len());
+        assert_eq!(taped.dims(), [batch, width]);
+
+        let mut ids = Vec::new();
+        encoder.visit(&mut ParamIds(&mut ids));
+        for (id, dims) in ids {
+            let (e, g) = match dims {
+                4 => (values(expected.remove::<4>(id).unwrap()), values(got.remove::<4>(id).unwrap())),
+                _ => (values(expected.remove::<1>(id).unwrap()), values(got.remove::<1>(id).unwrap())),
+            };
+            let scale = e.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+            for (a, b) in e.iter().zip(&g) {
+                assert!((a - b).abs() <= 1e-4 * scale, "{dims}-d parameter: autodiff {a} vs hand-written {b}");
+            }
+        }
+    }
+
+    struct ParamIds<'a>(&'a mut Vec<(burn::module::ParamId, usize)>);
+
+    impl burn::module::ModuleVisitor for ParamIds<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            self.0.push((param.id, D));
+        }
+    }
+}
