@@ -284,15 +284,10 @@ impl Exploration for Drnd {
         let per_sample = predicted.sub(Tensor::from_inner(chosen)).square().mean_dim(1).reshape([batch]);
         let loss = per_sample.mul(keep).sum().div_scalar(f64::from(kept));
 
-        Ok(ExplorationOutput {
-            metrics: vec![
-                ("bonus".to_owned(), bonus.mean()),
-                ("reward".to_owned(), reward.clone().mean()),
-                ("predictor_loss".to_owned(), loss.clone().detach().inner()),
-            ],
-            intrinsic_reward: Some(reward),
-            auxiliary_loss: Some(loss),
-        })
+        Ok(ExplorationOutput::reward("reward", reward)
+            .with_metric("bonus", bonus.mean())
+            .with_metric("predictor_loss", loss.clone().detach().inner())
+            .with_auxiliary_loss(loss))
     }
 
     fn apply_gradients(&mut self, grads: &mut Gradients) -> Result<()> {

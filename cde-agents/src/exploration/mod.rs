@@ -72,7 +72,12 @@ impl ExplorationInput<'_> {
     }
 }
 
-/// What an exploration method returns for one update.
+/// What an exploration method returns for one update. Most methods return an intrinsic reward
+/// and report its mean: [`ExplorationOutput::reward`], plus [`with_auxiliary_loss`] and
+/// [`with_metric`] for the rest.
+///
+/// [`with_auxiliary_loss`]: ExplorationOutput::with_auxiliary_loss
+/// [`with_metric`]: ExplorationOutput::with_metric
 #[derive(Default)]
 pub struct ExplorationOutput {
     /// Added to the batch's n-step reward: `[B]`, without gradient, on the input's `device`.
@@ -81,6 +86,29 @@ pub struct ExplorationOutput {
     pub auxiliary_loss: Option<Tensor<1>>,
     /// Scalars to report, each `[1]`; named `<name>/<metric>` in the update's metrics.
     pub metrics: Vec<(String, Tensor<1>)>,
+}
+
+impl ExplorationOutput {
+    /// The intrinsic reward `reward` (`[B]`, without gradient, on the input's `device`), with its
+    /// batch mean reported as the metric `metric` (`<name>/<metric>` in the update's metrics).
+    pub fn reward(metric: impl Into<String>, reward: Tensor<1>) -> ExplorationOutput {
+        ExplorationOutput {
+            metrics: vec![(metric.into(), reward.clone().mean())],
+            intrinsic_reward: Some(reward),
+            auxiliary_loss: None,
+        }
+    }
+
+    /// Adds an auxiliary loss (a `[1]` tensor in the autodiff graph, added to the critic's loss).
+    pub fn with_auxiliary_loss(self, loss: Tensor<1>) -> ExplorationOutput {
+        ExplorationOutput { auxiliary_loss: Some(loss), ..self }
+    }
+
+    /// Adds a scalar (`[1]`) to report as `<name>/<metric>`.
+    pub fn with_metric(mut self, metric: impl Into<String>, value: Tensor<1>) -> ExplorationOutput {
+        self.metrics.push((metric.into(), value));
+        self
+    }
 }
 
 /// An exploration method: an intrinsic reward and/or an auxiliary loss computed on each replay
@@ -111,9 +139,17 @@ pub trait Exploration: Send {
     }
 
     /// Writes everything a resumed run needs (networks, optimizer moments, statistics, random
-    /// state) into `record`, under keys starting with [`Exploration::name`].
-    fn save_state(&self, record: &mut StateRecord) -> Result<()>;
+    /// state) into `record`, under keys starting with [`Exploration::name`]. Default: nothing, for
+    /// a stateless method.
+    fn save_state(&self, record: &mut StateRecord) -> Result<()> {
+        let _ = record;
+        Ok(())
+    }
 
-    /// Restores what [`Exploration::save_state`] wrote, removing it from `record`.
-    fn load_state(&mut self, record: &mut StateRecord) -> Result<()>;
+    /// Restores what [`Exploration::save_state`] wrote, removing it from `record`. Default:
+    /// nothing, for a stateless method.
+    fn load_state(&mut self, record: &mut StateRecord) -> Result<()> {
+        let _ = record;
+        Ok(())
+    }
 }

@@ -7,7 +7,6 @@ use burn::tensor::{Tensor, TensorData};
 use crate::config::RewardFrame;
 use crate::error::{Error, Result};
 use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
-use crate::record::StateRecord;
 
 /// The pixel-count reward. Stateless.
 #[derive(Clone, Debug, PartialEq)]
@@ -59,19 +58,7 @@ impl Exploration for PixelReward {
         };
         let reward = self.reward(&masks, batch.batch_size);
         let reward = Tensor::<1>::from_data(TensorData::new(reward, [batch.batch_size]), input.device);
-        Ok(ExplorationOutput {
-            metrics: vec![("reward".to_owned(), reward.clone().mean())],
-            intrinsic_reward: Some(reward),
-            auxiliary_loss: None,
-        })
-    }
-
-    fn save_state(&self, _record: &mut StateRecord) -> Result<()> {
-        Ok(())
-    }
-
-    fn load_state(&mut self, _record: &mut StateRecord) -> Result<()> {
-        Ok(())
+        Ok(ExplorationOutput::reward("reward", reward))
     }
 }
 

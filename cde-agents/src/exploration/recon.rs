@@ -5,7 +5,6 @@
 use crate::config::RewardFrame;
 use crate::error::{Error, Result};
 use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
-use crate::record::StateRecord;
 
 /// The reconstruction reward (RR in the ablation table). Stateless: the decoder it reads belongs
 /// to the agent's concept model.
@@ -46,19 +45,7 @@ impl Exploration for ReconstructionReward {
             }
         };
         let reward = loss.clamp(0.0, 1.0).mul_scalar(self.gamma);
-        Ok(ExplorationOutput {
-            metrics: vec![("reconstruction_reward".to_owned(), reward.clone().mean())],
-            intrinsic_reward: Some(reward),
-            auxiliary_loss: None,
-        })
-    }
-
-    fn save_state(&self, _record: &mut StateRecord) -> Result<()> {
-        Ok(())
-    }
-
-    fn load_state(&mut self, _record: &mut StateRecord) -> Result<()> {
-        Ok(())
+        Ok(ExplorationOutput::reward("reconstruction_reward", reward))
     }
 }
 
