@@ -562,8 +562,10 @@ impl Agent {
         let next_obs = upload(next_input, [b, channels, size, size], &self.device);
         let wants_next_recon = self.explorations.iter().any(|e| e.needs_next_reconstruction());
 
-        // Features of obs, in the graph.
-        let repr = self.encoder.forward(Tensor::from_inner(obs.clone()));
+        // Features of obs. The graph starts at the encoder's output; the encoder's own gradient
+        // is computed by hand from this leaf's gradient (encoder_grad.rs: much faster on the CPU).
+        let (repr, encoder_tape) = self.encoder.forward_taped(obs.clone());
+        let repr = Tensor::from_inner(repr).require_grad();
         let mut recon_loss = None;
         let mut reconstruction = None;
         let mut visible = None;
@@ -674,8 +676,10 @@ impl Agent {
             total = total.add(loss);
         }
         let mut grads = total.backward();
-        let mut encoder_grads = GradientsParams::from_module(&mut grads, &self.encoder);
-        self.encoder = self.encoder_opt.step("encoder", self.encoder.clone(), &mut encoder_grads);
+        if let Some(grad_repr) = repr.grad_remove(&mut grads) {
+            let mut encoder_grads = self.encoder.backward(encoder_tape, grad_repr);
+            self.encoder = self.encoder_opt.step("encoder", self.encoder.clone(), &mut encoder_grads);
+        }
         if let Some(model) = self.concept.as_mut() {
             let mut head_grads = GradientsParams::from_module(&mut grads, &model.head);
             model.head = self.encoder_opt.step("concept_head", model.head.clone(), &mut head_grads);
