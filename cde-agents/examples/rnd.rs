@@ -14,8 +14,8 @@ use cde_agents::burn::optim::GradientsParams;
 use cde_agents::burn::tensor::activation::relu;
 use cde_agents::burn::tensor::{Device, Gradients, Tensor};
 use cde_agents::{
-    Adam, AdamConfig, Agent, AgentConfig, DeviceChoice, Exploration, ExplorationInput, ExplorationOutput, Method,
-    StateRecord,
+    Adam, AdamConfig, Agent, AgentConfig, DeviceKind, Exploration, ExplorationInput, ExplorationOutput, Method,
+    StateRecord, burn_device,
 };
 
 /// A two-layer MLP on the newest frame, flattened and scaled to [0, 1].
@@ -77,11 +77,7 @@ impl Exploration for Rnd {
         let predicted = self.predictor.forward(Tensor::from_inner(frame));
         let error = predicted.sub(Tensor::from_inner(target)).square().mean_dim(1).reshape([batch]);
         let reward = error.clone().detach().without_autodiff().mul_scalar(self.scale);
-        Ok(ExplorationOutput {
-            metrics: vec![("reward".to_owned(), reward.clone().mean())],
-            intrinsic_reward: Some(reward),
-            auxiliary_loss: Some(error.mean()),
-        })
+        Ok(ExplorationOutput::reward("reward", reward).with_auxiliary_loss(error.mean()))
     }
 
     fn apply_gradients(&mut self, grads: &mut Gradients) -> cde_agents::Result<()> {
@@ -124,6 +120,8 @@ fn random_batch(config: &AgentConfig, batch_size: usize, seed: u64) -> cde_core:
         next_obs: (0..frames).map(|_| next() as u8).collect(),
         obs_masks: Vec::new(),
         next_obs_masks: Vec::new(),
+        obs_clean_counts: Vec::new(),
+        next_obs_clean_counts: Vec::new(),
         action: (0..batch_size * config.action_dim).map(|_| (next() % 2000) as f32 / 1000.0 - 1.0).collect(),
         reward: (0..batch_size).map(|_| (next() % 100) as f32 / 100.0).collect(),
         discount: vec![0.99f32.powi(3); batch_size],
@@ -141,7 +139,7 @@ fn main() -> cde_agents::Result<()> {
         hidden_dim: 64,
         ..AgentConfig::default()
     };
-    let device = DeviceChoice::Flex.device()?;
+    let device = burn_device(DeviceKind::Flex)?;
     let rnd = Rnd::new(config.channels_per_frame(), config.image_size, &device, 7);
     let mut agent = Agent::with_explorations(config.clone(), &device, 7, vec![Box::new(rnd)])?;
     println!("explorations: {:?}", agent.exploration_names());
@@ -160,7 +158,7 @@ fn main() -> cde_agents::Result<()> {
     let fresh = Rnd::new(config.channels_per_frame(), config.image_size, &device, 99);
     let mut loaded = Agent::load_with_explorations(&dir, &device, vec![Box::new(fresh)])?;
     let frames = vec![128u8; 3 * config.frame_stack * config.image_size * config.image_size];
-    assert_eq!(agent.act(&frames, None, 10_000, true)?, loaded.act(&frames, None, 10_000, true)?);
+    assert_eq!(agent.act(&frames, None, None, 10_000, true)?, loaded.act(&frames, None, None, 10_000, true)?);
     std::fs::remove_dir_all(&dir).map_err(|source| cde_agents::Error::Io { path: dir.clone(), source })?;
     println!("checkpoint round trip with RND: ok");
     Ok(())

@@ -44,6 +44,8 @@ struct ConceptModel {
 enum Gate<'a> {
     /// Given masks of the newest frame `[N, C, H, W]` (0/1 bytes).
     Given(&'a [u8]),
+    /// Clean (ground-truth) pixel counts of the newest frame `[N, C]`.
+    Clean(&'a [u32]),
     /// The decoder's own prediction.
     Predicted,
 }
@@ -52,16 +54,20 @@ enum Gate<'a> {
 /// [`crate::Method`] names. One code path for every device.
 ///
 /// ```no_run
-/// use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+/// use cde_agents::{Agent, AgentConfig, DeviceKind, GateSource, Method, burn_device};
 ///
-/// let config = AgentConfig::for_method(Method::Cde);
-/// let mut agent = Agent::new(config, &DeviceChoice::Flex.device()?, 7)?;
+/// let mut config = AgentConfig::for_method(Method::Cde);
+/// let mut agent = Agent::new(config.clone(), &burn_device(DeviceKind::Flex)?, 7)?;
 /// let frames = vec![0u8; 9 * 84 * 84]; // [3K, H, W], oldest frame first
-/// let masks = vec![0u8; 3 * 84 * 84]; // [K, C, H, W], needed while training (gate_source = given)
-/// let action = agent.act(&frames, Some(&masks), 0, false)?;
+/// let masks = vec![0u8; 3 * 84 * 84]; // [K, C, H, W], needed while training (gate_source_train = given)
+/// let action = agent.act(&frames, Some(&masks), None, 0, false)?;
 /// assert_eq!(action.len(), 4);
 /// // Deployment: p from the predicted mask, no mask source.
-/// let action = agent.act(&frames, None, 0, true)?;
+/// let action = agent.act(&frames, None, None, 0, true)?;
+/// // Noisy masks with the gate on the ground truth: the clean pixel count of each concept.
+/// config.cde.gate_source_train = GateSource::Clean;
+/// let mut agent = Agent::new(config, &burn_device(DeviceKind::Flex)?, 7)?;
+/// let action = agent.act(&frames, None, Some(&[0]), 0, false)?;
 /// # Ok::<(), cde_agents::Error>(())
 /// ```
 pub struct Agent {
@@ -327,11 +333,26 @@ impl Agent {
         Ok(())
     }
 
-    fn gate_source(&self, eval_mode: bool) -> GateSource {
-        if eval_mode { self.config.cde.gate_source_eval } else { self.config.cde.gate_source_train }
+    /// Where the gate p comes from when acting with this `eval_mode` (with `false`, also in
+    /// [`Agent::update`]): `cde.gate_source_eval` or `cde.gate_source_train`. `None` for methods
+    /// without a concept head, which have no gate.
+    pub fn gate_source(&self, eval_mode: bool) -> Option<GateSource> {
+        let cde = &self.config.cde;
+        self.concept.is_some().then_some(if eval_mode { cde.gate_source_eval } else { cde.gate_source_train })
     }
 
-    /// p as a `[N, C]` tensor on `device`, from given masks or from the decoder's logits.
+    /// The gate of one side of a replay batch in `update` (`cde.gate_source_train`): `masks` are
+    /// the newest frame's given masks `[B, C, H, W]`, `clean_counts` its clean counts `[B, C]`.
+    fn train_gate<'a>(&self, masks: &'a [u8], clean_counts: &'a [u32]) -> Gate<'a> {
+        match self.config.cde.gate_source_train {
+            GateSource::Given => Gate::Given(masks),
+            GateSource::Clean => Gate::Clean(clean_counts),
+            GateSource::Predicted => Gate::Predicted,
+        }
+    }
+
+    /// p = 1[#pixels >= eps] as a `[N, C]` tensor on `device`: from given masks, from clean pixel
+    /// counts, or from the decoder's logits.
     fn gate(&self, gate: Gate<'_>, decoder: &MaskDecoder, embeddings: &ConceptEmbeddings, device: &Device) -> Tensor<2> {
         let [count, concepts, _] = embeddings.c_plus.dims();
         match gate {
@@ -339,6 +360,7 @@ impl Agent {
                 let p = cde::gate_from_counts(&plane_counts(masks, self.frame_pixels()), self.config.cde.eps);
                 upload(p, [count, concepts], device)
             }
+            Gate::Clean(counts) => upload(cde::gate_from_counts(counts, self.config.cde.eps), [count, concepts], device),
             Gate::Predicted => {
                 let logits = decoder.forward(embeddings.c_plus.clone().detach().inner());
                 cde::gate_from_logits(logits, self.config.cde.mask_threshold, self.config.cde.eps).to_device(device)
@@ -347,14 +369,10 @@ impl Agent {
     }
 
     /// The policy's features of `count` observations, without gradient.
-    fn infer_features(&self, obs: Tensor<4>, newest_masks: Option<&[u8]>, source: GateSource) -> Features {
+    fn infer_features(&self, obs: Tensor<4>, gate: Gate<'_>) -> Features {
         let repr = self.encoder.valid().forward(obs);
         let concept = self.concept.as_ref().map(|model| {
             let embeddings = model.head.valid().forward(repr.clone());
-            let gate = match (source, newest_masks) {
-                (GateSource::Given, Some(masks)) => Gate::Given(masks),
-                _ => Gate::Predicted,
-            };
             let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
             cde::mix(&embeddings, p)
         });
@@ -367,17 +385,26 @@ impl Agent {
 
     /// One action for one observation: `obs` is `[3K, H, W]` (oldest frame first), `masks` the
     /// given masks `[K, C, H, W]` when the method needs them (RGBM always; CDE when the gate
-    /// source of this mode is `given`). DrQ-v2's `act`: the mean in `eval_mode`, else a sample
-    /// with the scheduled std, and uniform actions for the first `num_expl_steps` steps.
+    /// source of this mode is `given`), `clean_counts` the pixel count of each concept's
+    /// ground-truth mask in the newest frame, `[C]`, when the gate source of this mode is `clean`
+    /// ([`Agent::gate_source`] says which). DrQ-v2's `act`: the mean in `eval_mode`, else a
+    /// sample with the scheduled std, and uniform actions for the first `num_expl_steps` steps.
     ///
     /// # Errors
-    /// Wrong buffer sizes, or masks missing where the method needs them.
-    pub fn act(&mut self, obs: &[u8], masks: Option<&[u8]>, step: u64, eval_mode: bool) -> Result<Vec<f32>> {
-        self.act_batch(obs, masks, 1, step, eval_mode)
+    /// Wrong buffer sizes, or masks or clean counts missing where the method needs them.
+    pub fn act(
+        &mut self,
+        obs: &[u8],
+        masks: Option<&[u8]>,
+        clean_counts: Option<&[u32]>,
+        step: u64,
+        eval_mode: bool,
+    ) -> Result<Vec<f32>> {
+        self.act_batch(obs, masks, clean_counts, 1, step, eval_mode)
     }
 
-    /// [`Agent::act`] for `count` observations at once (`[N, 3K, H, W]`, masks `[N, K, C, H, W]`);
-    /// returns `[N, A]` row-major.
+    /// [`Agent::act`] for `count` observations at once (`[N, 3K, H, W]`, masks `[N, K, C, H, W]`,
+    /// clean counts `[N, C]`); returns `[N, A]` row-major.
     ///
     /// # Errors
     /// As [`Agent::act`].
@@ -385,11 +412,21 @@ impl Agent {
         &mut self,
         obs: &[u8],
         masks: Option<&[u8]>,
+        clean_counts: Option<&[u32]>,
         count: usize,
         step: u64,
         eval_mode: bool,
     ) -> Result<Vec<f32>> {
         self.check_observations(obs, masks, count)?;
+        if let Some(counts) = clean_counts {
+            let expected = count * self.config.num_concepts;
+            if counts.len() != expected {
+                return Err(Error::shape(
+                    "clean_counts",
+                    format!("expected {count} x [C={}] = {expected} counts, got {}", self.config.num_concepts, counts.len()),
+                ));
+            }
+        }
         let components = self.config.method.components();
         let source = self.gate_source(eval_mode);
         if masks.is_none() {
@@ -400,13 +437,20 @@ impl Agent {
                     fix: "nothing: RGBM always needs a mask source",
                 });
             }
-            if components.positive_embedding && source == GateSource::Given {
+            if source == Some(GateSource::Given) {
                 return Err(Error::MasksRequired {
                     method: self.config.method.to_string(),
                     why: "the gate p comes from the given masks",
                     fix: if eval_mode { "cde.gate_source_eval = \"predicted\"" } else { "cde.gate_source_train = \"predicted\"" },
                 });
             }
+        }
+        if clean_counts.is_none() && source == Some(GateSource::Clean) {
+            return Err(Error::CleanCountsRequired {
+                method: self.config.method.to_string(),
+                why: "the gate p counts the clean masks when acting",
+                fix: if eval_mode { "cde.gate_source_eval = \"predicted\"" } else { "cde.gate_source_train = \"given\"" },
+            });
         }
         let action_dim = self.config.action_dim;
         if !eval_mode && step < self.config.num_expl_steps {
@@ -416,8 +460,16 @@ impl Agent {
         let input = self.network_input(obs, masks, count);
         let obs = upload(input, [count, self.config.input_channels(), size, size], &self.device);
         let per_frame = self.config.num_concepts * self.frame_pixels();
-        let newest = masks.map(|m| newest_frame_masks(m, count, self.config.frame_stack, per_frame));
-        let features = self.infer_features(obs, newest.as_deref(), source);
+        let newest = match (source, masks) {
+            (Some(GateSource::Given), Some(m)) => newest_frame_masks(m, count, self.config.frame_stack, per_frame),
+            _ => Vec::new(),
+        };
+        let gate = match (source, clean_counts) {
+            (Some(GateSource::Given), _) => Gate::Given(&newest),
+            (Some(GateSource::Clean), Some(counts)) => Gate::Clean(counts),
+            _ => Gate::Predicted,
+        };
+        let features = self.infer_features(obs, gate);
         let mu: Vec<f32> = self.actor.valid().forward(&features).into_data().try_to_vec().expect("f32 actions");
         if eval_mode {
             return Ok(mu);
@@ -502,6 +554,17 @@ impl Agent {
             expect("batch.obs_masks", batch.obs_masks.len(), masks)?;
             expect("batch.next_obs_masks", batch.next_obs_masks.len(), masks)?;
         }
+        if self.gate_source(false) == Some(GateSource::Clean) {
+            if batch.obs_clean_counts.is_empty() || batch.next_obs_clean_counts.is_empty() {
+                return Err(Error::CleanCountsRequired {
+                    method: c.method.to_string(),
+                    why: "the batch has no obs_clean_counts / next_obs_clean_counts",
+                    fix: "cde.gate_source_train = \"given\"",
+                });
+            }
+            expect("batch.obs_clean_counts", batch.obs_clean_counts.len(), b * c.num_concepts)?;
+            expect("batch.next_obs_clean_counts", batch.next_obs_clean_counts.len(), b * c.num_concepts)?;
+        }
         Ok(())
     }
 
@@ -577,10 +640,7 @@ impl Agent {
                 let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.train_device);
                 let logits = model.decoder.forward(embeddings.c_plus.clone());
                 let per_sample = cde::bce_per_sample(logits, target);
-                let gate = match self.config.cde.gate_source_train {
-                    GateSource::Given => Gate::Given(&masks),
-                    GateSource::Predicted => Gate::Predicted,
-                };
+                let gate = self.train_gate(&masks, &batch.obs_clean_counts);
                 let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
                 visible = Some(p.clone().mean());
                 recon_loss = Some(per_sample.clone().mean());
@@ -605,10 +665,7 @@ impl Agent {
                         r.next_obs = Some(cde::bce_per_sample(logits, target));
                     }
                 }
-                let gate = match self.config.cde.gate_source_train {
-                    GateSource::Given => Gate::Given(&masks),
-                    GateSource::Predicted => Gate::Predicted,
-                };
+                let gate = self.train_gate(&masks, &batch.next_obs_clean_counts);
                 let p = self.gate(gate, &decoder, &embeddings, &self.device);
                 Some(cde::mix(&embeddings, p))
             }

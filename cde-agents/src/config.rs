@@ -141,14 +141,39 @@ impl std::str::FromStr for Method {
     }
 }
 
-/// Where the visibility gate p of a concept comes from.
+/// Where the visibility gate p = 1[#pixels >= eps] of a concept comes from (`cde.eps` is eps).
+/// The one place this choice is made: [`CdeConfig::gate_source_train`] for updates and acting
+/// while training, [`CdeConfig::gate_source_eval`] for evaluation and deployment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GateSource {
-    /// p = 1[#pixels of the given (VLM / ground-truth / noisy) mask >= eps]: training, [PAPER].
+    /// `given`: counts the mask the agent is given (VLM, ground truth or noisy; the replay's
+    /// `obs_masks`): training, [PAPER].
     Given,
-    /// p = 1[#pixels of (sigmoid(decoder(c+)) > threshold) >= eps]: deployment, [PAPER].
+    /// `clean`: counts the ground-truth mask (the replay's `obs_clean_counts`), so that i.i.d.
+    /// noise, which sets ~q·H·W pixels of every noisy mask, does not hold the gate open (spec §5,
+    /// `p_from = clean`). Needs the env's ground truth: training, or evaluation in simulation.
+    Clean,
+    /// `predicted`: counts the decoder's own mask, sigmoid(decoder(c+)) > `mask_threshold`:
+    /// deployment, [PAPER]; needs no mask at all.
     Predicted,
+}
+
+impl GateSource {
+    /// The name used in configs (`given`, `clean`, `predicted`).
+    pub fn name(self) -> &'static str {
+        match self {
+            GateSource::Given => "given",
+            GateSource::Clean => "clean",
+            GateSource::Predicted => "predicted",
+        }
+    }
+}
+
+impl std::fmt::Display for GateSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
 }
 
 /// Which layers turn the encoder's features into c+ and c- (spec §3.1).
@@ -203,7 +228,8 @@ pub struct CdeConfig {
     /// γ of the intrinsic reward γ·clip(L_recons, 0, 1) (`gamma_int`). [ASSUMPTION] 0.5, the
     /// middle of the spec's 0.1–1.0 range.
     pub gamma: f64,
-    /// ε, the pixel count from which a concept counts as visible (p = 1). [PAPER] 20.
+    /// ε, the pixel count from which a concept counts as visible (p = 1), whichever mask the gate
+    /// counts. The run's only gate threshold. [PAPER] 20 (`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`).
     pub eps: u32,
     /// m, the size of c+ and c- per concept. [ASSUMPTION] 50, so c is as wide as DrQ-v2's
     /// feature (CEM's own default is 16).
@@ -215,7 +241,9 @@ pub struct CdeConfig {
     pub head: ConceptHeadKind,
     /// What the actor and critic read. [ASSUMPTION] `concept`.
     pub input: ConceptInput,
-    /// Source of p in `update` and when acting with `eval_mode = false`. [PAPER] `given`.
+    /// Source of p in `update` and when acting with `eval_mode = false`: `given`, `clean` or
+    /// `predicted` ([`GateSource`]). [PAPER] `given`; `clean` for noisy-mask runs whose gate
+    /// should see the ground truth.
     pub gate_source_train: GateSource,
     /// Source of p when acting with `eval_mode = true` (evaluation, deployment). [PAPER]
     /// `predicted`: deployment needs no mask source.
@@ -232,7 +260,7 @@ impl Default for CdeConfig {
             alpha: 1.0,
             beta: 1.0,
             gamma: 0.5,
-            eps: 20,
+            eps: cde_core::PAPER_VISIBILITY_THRESHOLD_PX,
             embedding_dim: 50,
             head: ConceptHeadKind::Trunk,
             input: ConceptInput::Concept,
@@ -637,8 +665,23 @@ mod tests {
     fn config_round_trips_through_json() {
         let mut config = AgentConfig::for_method(Method::RgbmDrnd);
         config.cde.gate_source_eval = GateSource::Given;
+        config.cde.gate_source_train = GateSource::Clean;
         let text = serde_json::to_string_pretty(&config).unwrap();
-        assert!(text.contains("\"rgbm-drnd\""));
+        assert!(text.contains("\"rgbm-drnd\"") && text.contains("\"clean\""));
         assert_eq!(AgentConfig::from_json(&text).unwrap(), config);
+    }
+
+    #[test]
+    fn gate_sources_and_eps_parse_and_are_checked() {
+        assert_eq!(CdeConfig::default().eps, 20);
+        for source in [GateSource::Given, GateSource::Clean, GateSource::Predicted] {
+            let text = format!(r#"{{ "cde": {{ "gate_source_train": "{source}", "gate_source_eval": "{source}" }} }}"#);
+            let config = AgentConfig::from_json(&text).unwrap();
+            assert_eq!((config.cde.gate_source_train, config.cde.gate_source_eval), (source, source));
+        }
+        let err = AgentConfig::from_json(r#"{ "cde": { "gate_source_train": "noisy" } }"#).unwrap_err().to_string();
+        assert!(err.contains("noisy") && err.contains("`given`, `clean`, `predicted`"), "{err}");
+        let err = AgentConfig::from_json(r#"{ "cde": { "eps": 7057 } }"#).unwrap_err().to_string();
+        assert!(err.contains("`cde.eps`") && err.contains("84x84"), "{err}");
     }
 }

@@ -1,65 +1,39 @@
 //! The run-time choice of where the networks live: one code path for every device (Burn 0.22 has
-//! no backend type parameter; a `Device` value picks the backend).
+//! no backend type parameter; a `Device` value picks the backend). The choice itself is
+//! `cde_core::DeviceKind`, a plain name in the run config; this file turns it into a Burn device.
 
 use burn::tensor::Device;
-use serde::{Deserialize, Serialize};
+use cde_core::DeviceKind;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
+#[cfg(not(feature = "wgpu"))]
+use crate::error::Error;
 
-/// The devices an agent can run on, as a config value or a `--device flex|wgpu` flag.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DeviceChoice {
-    /// Burn's pure-Rust CPU backend (SIMD + rayon). Always compiled in; deterministic for a seed.
-    #[default]
-    Flex,
-    /// Burn's wgpu backend: Vulkan, Metal or DX12 on a GPU, or Mesa lavapipe on the CPU. Needs
-    /// the `wgpu` cargo feature (on by default).
-    Wgpu,
-}
-
-impl DeviceChoice {
-    /// The name used on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            DeviceChoice::Flex => "flex",
-            DeviceChoice::Wgpu => "wgpu",
-        }
-    }
-
-    /// The Burn device (without autodiff; the agent adds it where it trains).
-    pub fn device(self) -> Result<Device> {
-        match self {
-            DeviceChoice::Flex => Ok(Device::flex()),
-            #[cfg(feature = "wgpu")]
-            DeviceChoice::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
-            #[cfg(not(feature = "wgpu"))]
-            DeviceChoice::Wgpu => Err(Error::DeviceUnavailable {
-                device: "wgpu".to_owned(),
-                reason: "cde-agents was built without its `wgpu` feature".to_owned(),
-            }),
-        }
-    }
-}
-
-impl std::fmt::Display for DeviceChoice {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for DeviceChoice {
-    type Err = Error;
-
-    fn from_str(text: &str) -> Result<DeviceChoice> {
-        match text {
-            "flex" | "cpu" => Ok(DeviceChoice::Flex),
-            "wgpu" | "gpu" => Ok(DeviceChoice::Wgpu),
-            other => Err(Error::DeviceUnavailable {
-                device: other.to_owned(),
-                reason: "unknown device; use `flex` (CPU) or `wgpu` (GPU, or lavapipe)".to_owned(),
-            }),
-        }
+/// The Burn device for `kind` (without autodiff; the agent adds it where it trains): `flex` is
+/// Burn's pure-Rust CPU backend (SIMD + rayon, always compiled in, deterministic for a seed),
+/// `wgpu` Burn's wgpu backend (Vulkan, Metal or DX12 on a GPU, or Mesa lavapipe on the CPU).
+///
+/// ```
+/// use cde_agents::{DeviceKind, burn_device};
+///
+/// let device = burn_device(DeviceKind::Flex)?;
+/// assert!(!device.is_autodiff());
+/// # Ok::<(), cde_agents::Error>(())
+/// ```
+///
+/// # Errors
+/// [`crate::Error::DeviceUnavailable`] for `wgpu` when cde-agents was built without its `wgpu`
+/// cargo feature (on by default).
+pub fn burn_device(kind: DeviceKind) -> Result<Device> {
+    match kind {
+        DeviceKind::Flex => Ok(Device::flex()),
+        #[cfg(feature = "wgpu")]
+        DeviceKind::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        #[cfg(not(feature = "wgpu"))]
+        DeviceKind::Wgpu => Err(Error::DeviceUnavailable {
+            device: "wgpu".to_owned(),
+            reason: "cde-agents was built without its `wgpu` feature".to_owned(),
+        }),
     }
 }
 
@@ -68,11 +42,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn parses_both_names() {
-        assert_eq!("flex".parse::<DeviceChoice>().unwrap(), DeviceChoice::Flex);
-        assert_eq!("wgpu".parse::<DeviceChoice>().unwrap(), DeviceChoice::Wgpu);
-        let err = "cuda".parse::<DeviceChoice>().unwrap_err().to_string();
-        assert!(err.contains("`flex`"), "{err}");
-        assert!(!DeviceChoice::Flex.device().unwrap().is_autodiff());
+    fn flex_is_always_there() {
+        assert!(!burn_device(DeviceKind::Flex).unwrap().is_autodiff());
+        assert_eq!("wgpu".parse::<DeviceKind>().unwrap(), DeviceKind::Wgpu);
+        #[cfg(not(feature = "wgpu"))]
+        assert!(burn_device(DeviceKind::Wgpu).unwrap_err().to_string().contains("`wgpu` feature"));
     }
 }

@@ -28,8 +28,8 @@ pub enum Error {
         /// Expected and actual sizes.
         reason: String,
     },
-    /// The agent needs masks for this call (RGBM input, or CDE with `gate_source = given`), but
-    /// none were passed.
+    /// The agent needs masks for this call (RGBM input, or CDE whose gate source in this mode is
+    /// `given`), but none were passed.
     #[error("{method} needs masks here ({why}); pass them, or set {fix}")]
     MasksRequired {
         /// The method name (`rgbm`, `cde`, ...).
@@ -37,6 +37,19 @@ pub enum Error {
         /// Why the masks are needed.
         why: &'static str,
         /// The config change that would remove the need, if any.
+        fix: &'static str,
+    },
+    /// The gate source in this mode is `clean`, but no clean (ground-truth) pixel counts were
+    /// passed (acting) or the batch has none (updating).
+    #[error(
+        "{method} needs the clean (ground-truth) mask pixel counts here ({why}); pass them, or set {fix}"
+    )]
+    CleanCountsRequired {
+        /// The method name (`cde`, ...).
+        method: String,
+        /// Where they were missing.
+        why: &'static str,
+        /// The config change that would remove the need.
         fix: &'static str,
     },
     /// The method has no concept head, so it cannot predict masks.

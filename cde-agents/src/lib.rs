@@ -1,6 +1,7 @@
 //! The learning side of CDE-rs: DrQ-v2, Concept-Driven Exploration and every baseline and
 //! ablation of the paper, on Burn 0.22, with one code path for the CPU (`flex`) and the GPU
-//! (`wgpu`, a run-time [`DeviceChoice`]).
+//! (`wgpu`): the run config's [`DeviceKind`] is a run-time value, and [`burn_device`] turns it into
+//! a Burn device.
 //!
 //! [`Agent`] is DrQ-v2 (facebookresearch/drqv2: encoder, actor, double-Q critic, EMA target,
 //! truncated-normal exploration with a schedule, n-step targets from the replay, three Adams). The
@@ -16,10 +17,10 @@
 //! the replay buffer (its `Batch` arrives shifted and with the n-step return), `xtask` the loop.
 //!
 //! ```no_run
-//! use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+//! use cde_agents::{Agent, AgentConfig, DeviceKind, Method, burn_device};
 //! # fn sample() -> cde_core::Batch { unimplemented!() }
 //!
-//! let mut agent = Agent::new(AgentConfig::for_method(Method::Cde), &DeviceChoice::Flex.device()?, 1)?;
+//! let mut agent = Agent::new(AgentConfig::for_method(Method::Cde), &burn_device(DeviceKind::Flex)?, 1)?;
 //! for step in 2000..2010 {
 //!     if agent.should_update(step) {
 //!         let batch = sample(); // ReplayBuffer::sample(256, true, &mut rng)
@@ -56,7 +57,8 @@ pub use config::{
     AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource, Method,
     PixelRewardConfig, RewardFrame,
 };
-pub use device::DeviceChoice;
+pub use cde_core::DeviceKind;
+pub use device::burn_device;
 pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, normal_log_prob_and_entropy, sample_action, td_target};
 pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};

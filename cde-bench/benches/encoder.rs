@@ -7,12 +7,12 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use cde_agents::burn::tensor::{Device, Tensor, TensorData};
-use cde_agents::{DeviceChoice, Encoder, EncoderConfig};
+use cde_agents::{DeviceKind, Encoder, EncoderConfig, burn_device};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
-fn bench_device() -> (DeviceChoice, Device) {
-    let choice: DeviceChoice = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
-    (choice, choice.device().expect("bench device"))
+fn bench_device() -> (DeviceKind, Device) {
+    let kind: DeviceKind = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
+    (kind, burn_device(kind).expect("bench device"))
 }
 
 fn encoder(c: &mut Criterion) {

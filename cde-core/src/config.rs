@@ -26,37 +26,53 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::mask_sources::{MaskSpec, PAPER_VISIBILITY_THRESHOLD_PX};
+use crate::mask_sources::MaskSpec;
 use crate::replay::{RANDOM_SHIFT_PAD, ReplaySpec};
 use crate::task::TaskSpec;
 
-/// Which Burn device runs the networks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// Which device runs the networks, by name: `flex` (CPU) or `wgpu` (GPU, or Mesa lavapipe).
+///
+/// Only names live here (cde-core links no backend); `cde_agents::burn_device` turns one into a
+/// Burn device, with an error naming the cause when it cannot.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceKind {
-    /// Burn's `flex` CPU backend.
+    /// The CPU (Burn's `flex` backend): always available, deterministic for a seed.
+    #[default]
     Flex,
-    /// Burn's `wgpu` GPU backend (needs cde-agents' `wgpu` feature).
+    /// A GPU through wgpu (Vulkan, Metal, DX12, or lavapipe on a CPU machine); needs cde-agents'
+    /// `wgpu` feature.
     Wgpu,
+}
+
+impl DeviceKind {
+    /// Every device name, in the order of the docs.
+    pub const ALL: [DeviceKind; 2] = [DeviceKind::Flex, DeviceKind::Wgpu];
+
+    /// The name used in configs and on the command line (`flex`, `wgpu`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceKind::Flex => "flex",
+            DeviceKind::Wgpu => "wgpu",
+        }
+    }
 }
 
 impl fmt::Display for DeviceKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            DeviceKind::Flex => "flex",
-            DeviceKind::Wgpu => "wgpu",
-        })
+        f.write_str(self.name())
     }
 }
 
-/// Which mask of a frame the visibility gate `p = 1[#pixels >= eps]` counts during training.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum GateSource {
-    /// The mask the agent is given (paper: the VLM mask).
-    Given,
-    /// The ground-truth mask, so that i.i.d. noise does not saturate the gate (spec section 5).
-    Clean,
+impl std::str::FromStr for DeviceKind {
+    type Err = Error;
+
+    /// Parses a config name; the error names the field `device` and both valid names.
+    fn from_str(text: &str) -> Result<DeviceKind> {
+        DeviceKind::ALL.into_iter().find(|kind| kind.name() == text).ok_or_else(|| {
+            Error::config("device", format!("unknown device `{text}`; use `flex` (CPU) or `wgpu` (GPU, or lavapipe)"))
+        })
+    }
 }
 
 /// The settings of one training run. Every field has a default except `task`.
@@ -117,14 +133,6 @@ pub struct RunConfig {
     /// renderer's ids, spec section 3.4).
     #[serde(default = "defaults::mask_source")]
     pub mask_source: MaskSpec,
-    /// The visibility gate's eps: a concept counts as visible when its mask has at least this many
-    /// pixels (default 20: the paper's eps).
-    #[serde(default = "defaults::gate_threshold_px")]
-    pub gate_threshold_px: u32,
-    /// Which mask the gate counts during training, `given` or `clean` (default `given`: the
-    /// paper computes p from the VLM mask).
-    #[serde(default = "defaults::gate_source")]
-    pub gate_source: GateSource,
     /// Write an agent snapshot at every evaluation (default false: DrQ-v2 `save_snapshot`).
     #[serde(default = "defaults::save_snapshot")]
     pub save_snapshot: bool,
@@ -132,7 +140,7 @@ pub struct RunConfig {
 
 /// The defaults, one function per field so serde and [`RunConfig::new`] share them.
 mod defaults {
-    use super::{DeviceKind, GateSource, MaskSpec, PAPER_VISIBILITY_THRESHOLD_PX};
+    use super::{DeviceKind, MaskSpec};
 
     pub fn seed() -> u64 {
         1
@@ -178,12 +186,6 @@ mod defaults {
     }
     pub fn mask_source() -> MaskSpec {
         MaskSpec::GroundTruth
-    }
-    pub fn gate_threshold_px() -> u32 {
-        PAPER_VISIBILITY_THRESHOLD_PX
-    }
-    pub fn gate_source() -> GateSource {
-        GateSource::Given
     }
     pub fn save_snapshot() -> bool {
         false
@@ -243,8 +245,6 @@ impl RunConfig {
             discount: defaults::discount(),
             batch_size: defaults::batch_size(),
             mask_source: defaults::mask_source(),
-            gate_threshold_px: defaults::gate_threshold_px(),
-            gate_source: defaults::gate_source(),
             save_snapshot: defaults::save_snapshot(),
         }
     }
@@ -297,8 +297,6 @@ impl RunConfig {
         range("replay_buffer_size", self.replay_buffer_size, 1, MAX_FRAMES)?;
         range("nstep", self.nstep as u64, 1, 100)?;
         range("batch_size", self.batch_size as u64, 1, 1 << 16)?;
-        let pixels = u64::from(self.image_size) * u64::from(self.image_size);
-        range("gate_threshold_px", self.gate_threshold_px.into(), 0, pixels)?;
         if !(self.discount > 0.0 && self.discount <= 1.0) {
             return Err(Error::config("discount", format!("{} is outside (0, 1]", self.discount)));
         }
@@ -454,7 +452,7 @@ mod tests {
         assert_eq!(config.num_eval_episodes, 10);
         assert_eq!((config.frame_stack, config.action_repeat, config.image_size), (3, 1, 84));
         assert_eq!((config.nstep, config.discount, config.batch_size), (3, 0.99, 256));
-        assert_eq!((config.gate_threshold_px, config.gate_source), (20, GateSource::Given));
+        assert_eq!(config.device, DeviceKind::Flex);
     }
 
     #[test]
@@ -464,6 +462,18 @@ mod tests {
         config.device = DeviceKind::Wgpu;
         let text = config.to_toml_string();
         assert_eq!(RunConfig::from_toml(&text).unwrap(), config);
+    }
+
+    #[test]
+    fn device_names_parse_and_print() {
+        for kind in DeviceKind::ALL {
+            assert_eq!(kind.name().parse::<DeviceKind>().unwrap(), kind);
+            assert_eq!(kind.to_string(), kind.name());
+        }
+        let err = "cuda".parse::<DeviceKind>().unwrap_err();
+        let message = err.to_string();
+        assert!(message.contains("`flex`") && message.contains("`wgpu`"), "{message}");
+        assert_eq!(field_of(err), "device");
     }
 
     #[test]
@@ -508,14 +518,15 @@ mod tests {
             ("task = 'microwave'\nnstep = 'three'", vec![], "nstep", "invalid type"),
             ("task = 'microwave'", vec!["device=cuda"], "device", "unknown variant"),
             ("task = 'microwave'", vec!["mask_source=noise:2"], "mask_source", "outside [0, 1]"),
-            ("task = 'microwave'", vec!["gate_source=noisy"], "gate_source", "unknown variant"),
+            // The gate's settings are the agent's (`agent.cde.eps`, `agent.cde.gate_source_train`).
+            ("task = 'microwave'", vec!["gate_source=clean"], "gate_source", "unknown field"),
+            ("task = 'microwave'", vec!["gate_threshold_px=20"], "gate_threshold_px", "unknown field"),
             ("task = 'oven'", vec![], "task", "valid tasks are: microwave"),
             ("task = 'microwave'", vec!["discount=1.5"], "discount", "outside (0, 1]"),
             ("task = 'microwave'", vec!["nstep=0"], "nstep", "outside 1..=100"),
             ("task = 'microwave'", vec!["frame_stack=0"], "frame_stack", "outside 1..=16"),
             ("task = 'microwave'", vec!["batch_size=0"], "batch_size", "outside"),
             ("task = 'microwave'", vec!["num_seed_frames=400000"], "num_seed_frames", "outside 0..=300000"),
-            ("task = 'microwave'", vec!["gate_threshold_px=9999"], "gate_threshold_px", "outside 0..=7056"),
             ("task = 'microwave'", vec!["image_size=8"], "image_size", "outside"),
             ("seed = 1", vec![], "task", "missing field `task`"),
             ("task = 'microwave'\nseed = ", vec![], "seed", ""),

@@ -46,9 +46,7 @@ mod frame_stack;
 mod replay;
 mod schedule;
 
-pub use config::{
-    DeviceKind, GateSource, RunConfig, apply_overrides, parse_toml_with_overrides,
-};
+pub use config::{DeviceKind, RunConfig, apply_overrides, parse_toml_with_overrides};
 pub use frame_stack::{DEFAULT_FRAME_STACK, FrameStack, hwc_to_chw, stack_frame_indices};
 pub use replay::{
     Batch, EpisodeBuilder, FrameRecord, LoadReport, RANDOM_SHIFT_PAD, REPLAY_DIR_NAME, ReplayBuffer,

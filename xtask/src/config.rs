@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use cde_agents::{AgentConfig, Method};
 use cde_core::{RunConfig, TaskSpec};
 use cde_envs::EnvConfig;
@@ -59,44 +59,43 @@ impl TrainConfig {
     }
 
     /// Builds the config from a preset, an optional TOML file and `key=value` overrides, then
-    /// aligns the derived agent fields with the run and validates all three sections.
+    /// aligns the derived agent fields with the run and validates all three sections. An error
+    /// names the field (`run.nstep`) and where its value was set: `FILE:LINE:COLUMN` in the file,
+    /// or the override.
     pub fn resolve(preset: Preset, file: Option<&Path>, overrides: &[String]) -> Result<TrainConfig> {
         let mut table = toml::Table::try_from(TrainConfig::preset(preset)).context("serializing the preset")?;
+        let mut text = None;
         if let Some(path) = file {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
-            let file_table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing config {}", path.display()))?;
+            let file_text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+            // toml's own message gives the line and column of a syntax error.
+            let file_table: toml::Table =
+                toml::from_str(&file_text).with_context(|| format!("parsing config {}", path.display()))?;
             merge(&mut table, file_table);
+            text = Some(file_text);
         }
-        cde_core::apply_overrides(&mut table, overrides)?;
-        TrainConfig::from_table(table)
+        let origins = Origins { file: file.zip(text.as_deref()), whole_file: false, overrides };
+        let merged = toml::to_string(&table).context("serializing the merged config")?;
+        let mut config: TrainConfig =
+            cde_core::parse_toml_with_overrides(&merged, overrides).map_err(|e| origins.core_error(e))?;
+        config.align(&origins)?;
+        Ok(config)
     }
 
     /// Reads a run directory's resolved `config.toml` (for `--resume` and `eval`).
     pub fn load(path: &Path) -> Result<TrainConfig> {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let table: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-        TrainConfig::from_table(table).with_context(|| format!("in {}", path.display()))
-    }
-
-    fn from_table(mut table: toml::Table) -> Result<TrainConfig> {
-        for key in table.keys() {
-            if !["run", "agent", "env"].contains(&key.as_str()) {
-                bail!("config section `[{key}]` is unknown; the sections are [run], [agent] and [env]");
-            }
-        }
-        let mut section = |name: &str| table.remove(name).unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
-        let run: RunConfig = section("run").try_into().map_err(|e| anyhow::anyhow!("[run]: {e}"))?;
-        let agent: AgentConfig = section("agent").try_into().map_err(|e| anyhow::anyhow!("[agent]: {e}"))?;
-        let env: EnvConfig = section("env").try_into().map_err(|e| anyhow::anyhow!("[env]: {e}"))?;
-        let mut config = TrainConfig { run, agent, env };
-        config.align()?;
+        toml::from_str::<toml::Table>(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let origins = Origins { file: Some((path, &text)), whole_file: true, overrides: &[] };
+        let mut config: TrainConfig =
+            cde_core::parse_toml_with_overrides(&text, &[] as &[&str]).map_err(|e| origins.core_error(e))?;
+        config.align(&origins)?;
         Ok(config)
     }
 
     /// The agent's sizes follow the run and the task (they are derived, not chosen), and the
     /// settings are checked, each error naming its field.
-    fn align(&mut self) -> Result<()> {
-        self.run.validate().context("[run]")?;
+    fn align(&mut self, origins: &Origins<'_>) -> Result<()> {
+        self.run.validate().map_err(|e| origins.section_error("run", e))?;
         let task = TaskSpec::get(&self.run.task)?;
         let agent = &mut self.agent;
         agent.image_size = self.run.image_size as usize;
@@ -105,11 +104,12 @@ impl TrainConfig {
         // The replay stores every concept's mask whatever the method; methods that read none ignore them.
         agent.num_concepts = task.concepts.len();
         agent.num_expl_steps = self.run.num_expl_steps;
-        agent.validate().context("[agent]")?;
-        if self.env.camera.width != self.run.image_size || self.env.camera.height != self.run.image_size {
-            self.env.camera.width = self.run.image_size;
-            self.env.camera.height = self.run.image_size;
-        }
+        agent.validate().map_err(|e| match e {
+            cde_agents::Error::InvalidConfig { field, reason } => origins.error(&format!("agent.{field}"), reason),
+            other => anyhow::Error::new(other).context("[agent]"),
+        })?;
+        self.env.camera.width = self.run.image_size;
+        self.env.camera.height = self.run.image_size;
         Ok(())
     }
 
@@ -129,6 +129,96 @@ fn merge(base: &mut toml::Table, overlay: toml::Table) {
             }
         }
     }
+}
+
+/// Fields of older configs that moved, with where they live now.
+const MOVED_FIELDS: [(&str, &str); 2] = [
+    ("run.gate_threshold_px", "the gate's threshold is `agent.cde.eps` (pixels, default 20)"),
+    ("run.gate_source", "the gate's source is `agent.cde.gate_source_train` (`given`, `clean` or `predicted`)"),
+];
+
+/// Where the values of a config came from, so an error can say where to fix it.
+struct Origins<'a> {
+    /// The TOML file and its text, if one was read.
+    file: Option<(&'a Path, &'a str)>,
+    /// Whether the file holds every value (a resolved `config.toml`) rather than a layer over the
+    /// preset.
+    whole_file: bool,
+    /// The `key=value` overrides, applied last.
+    overrides: &'a [String],
+}
+
+impl Origins<'_> {
+    /// An error about the dotted `field` (`run.nstep`), led by `FILE:LINE:COLUMN` of the key when
+    /// the file set it, or naming the override that set it.
+    fn error(&self, field: &str, message: impl std::fmt::Display) -> anyhow::Error {
+        let set_by = self.overrides.iter().rev().find(|text| {
+            let key = text.split_once('=').map_or(text.as_str(), |(key, _)| key).trim();
+            key == field || field.starts_with(&format!("{key}.")) || key.starts_with(&format!("{field}."))
+        });
+        if let Some(text) = set_by {
+            return anyhow::anyhow!("config field `{field}` (set by `{text}`): {message}");
+        }
+        match self.file {
+            Some((path, text)) => match locate(text, field) {
+                Some((line, column)) => {
+                    anyhow::anyhow!("{}:{line}:{column}: config field `{field}`: {message}", path.display())
+                }
+                None if self.whole_file => anyhow::anyhow!("{}: config field `{field}`: {message}", path.display()),
+                None => anyhow::anyhow!("config field `{field}`: {message}"),
+            },
+            None => anyhow::anyhow!("config field `{field}`: {message}"),
+        }
+    }
+
+    /// A `cde_core` config error whose field is relative to `section`.
+    fn section_error(&self, section: &str, error: cde_core::Error) -> anyhow::Error {
+        match error {
+            cde_core::Error::Config { field, message } => self.error(&format!("{section}.{field}"), message),
+            other => anyhow::Error::new(other).context(format!("[{section}]")),
+        }
+    }
+
+    /// A `cde_core::parse_toml_with_overrides` error on the whole config (fields `run.nstep`, ...).
+    fn core_error(&self, error: cde_core::Error) -> anyhow::Error {
+        let cde_core::Error::Config { field, message } = error else {
+            return anyhow::Error::new(error);
+        };
+        if !field.contains('.') && message.starts_with("unknown field") {
+            let error = anyhow::anyhow!("config section `[{field}]` is unknown; the sections are [run], [agent] and [env]");
+            return match self.file.and_then(|(path, text)| Some((path, locate(text, &field)?))) {
+                Some((path, (line, column))) => error.context(format!("{}:{line}:{column}", path.display())),
+                None => error,
+            };
+        }
+        if let Some((_, moved)) = MOVED_FIELDS.iter().find(|(old, _)| *old == field) {
+            return self.error(&field, format!("no longer exists: {moved}"));
+        }
+        self.error(&field, message)
+    }
+}
+
+/// Line and column (both from 1) of the key at dotted `field` in TOML `text`, if the text sets it.
+fn locate(text: &str, field: &str) -> Option<(usize, usize)> {
+    let document = toml::de::DeTable::parse(text).ok()?;
+    let mut table = document.get_ref();
+    let mut parts = field.split('.').peekable();
+    while let Some(part) = parts.next() {
+        let (key, value) = table.iter().find(|(key, _)| {
+            let key: &str = key.get_ref();
+            key == part
+        })?;
+        if parts.peek().is_none() {
+            let start = key.span().start.min(text.len());
+            let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+            return Some((text[..start].matches('\n').count() + 1, text[line_start..start].chars().count() + 1));
+        }
+        match value.get_ref() {
+            toml::de::DeValue::Table(inner) => table = inner,
+            _ => return None,
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -164,9 +254,67 @@ mod tests {
             format!("{:#}", TrainConfig::resolve(Preset::Paper, None, &overrides).unwrap_err())
         };
         assert!(error(&["run.task=kettle"]).contains("valid tasks are: microwave, knob, switch, cabinet, lift"));
-        assert!(error(&["agent.method=ppo"]).contains("method"));
-        assert!(error(&["run.batch_size=0"]).contains("batch_size"));
+        assert!(error(&["agent.method=ppo"]).contains("`agent.method` (set by `agent.method=ppo`)"));
+        assert!(error(&["run.batch_size=0"]).contains("`run.batch_size`"));
         assert!(error(&["run.bogus=1"]).contains("bogus"));
         assert!(error(&["loop.steps=1"]).contains("[loop]"));
+        assert!(error(&["agent.cde.eps=9999"]).contains("`agent.cde.eps` (set by `agent.cde.eps=9999`): is 9999 pixels"));
+        let message = error(&["agent.cde.gate_source_train=noisy"]);
+        assert!(message.contains("`agent.cde.gate_source_train`") && message.contains("`given`, `clean`, `predicted`"), "{message}");
+    }
+
+    #[test]
+    fn the_gate_is_set_in_one_place() {
+        let overrides = ["agent.cde.gate_source_train=clean".to_owned(), "agent.cde.eps=30".to_owned()];
+        let config = TrainConfig::resolve(Preset::Quick, None, &overrides).unwrap();
+        assert_eq!((config.agent.cde.gate_source_train, config.agent.cde.eps), (cde_agents::GateSource::Clean, 30));
+        for (old, new) in [("run.gate_source=clean", "agent.cde.gate_source_train"), ("run.gate_threshold_px=20", "agent.cde.eps")] {
+            let message = format!("{:#}", TrainConfig::resolve(Preset::Quick, None, &[old.to_owned()]).unwrap_err());
+            assert!(message.contains(&format!("`{}`", old.split('=').next().unwrap())) && message.contains(new), "{message}");
+        }
+    }
+
+    #[test]
+    fn a_bad_config_file_names_the_line_column_and_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("my.toml");
+        let error = |text: &str, overrides: &[&str]| {
+            std::fs::write(&path, text).unwrap();
+            let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+            format!("{:#}", TrainConfig::resolve(Preset::Quick, Some(&path), &overrides).unwrap_err())
+        };
+        let at = |line: usize, column: usize| format!("{}:{line}:{column}: config field", path.display());
+
+        let message = error("[run]\nseed = 3\nnstep = 'three'\n", &[]);
+        assert!(message.contains(&format!("{} `run.nstep`", at(3, 1))) && message.contains("invalid type"), "{message}");
+        let message = error("[agent]\nmethod = 'cde'\n[agent.cde]\n  gate_source_train = 'noisy'\n", &[]);
+        assert!(message.contains(&format!("{} `agent.cde.gate_source_train`", at(4, 3))), "{message}");
+        assert!(message.contains("`given`, `clean`, `predicted`"), "{message}");
+        let message = error("[run]\nbatch_size = 0\n", &[]);
+        assert!(message.contains(&format!("{} `run.batch_size`: 0 is outside", at(2, 1))), "{message}");
+        let message = error("[agent]\ncde.eps = 9999\n", &[]);
+        assert!(message.contains(&format!("{} `agent.cde.eps`", at(2, 5))), "{message}");
+        let message = error("[run]\ngate_source = 'clean'\n", &[]);
+        assert!(message.contains(&format!("{} `run.gate_source`", at(2, 1))) && message.contains("agent.cde.gate_source_train"), "{message}");
+        let message = error("[loop]\nsteps = 1\n", &[]);
+        assert!(message.contains(&format!("{}:1:2", path.display())) && message.contains("[loop]"), "{message}");
+        // A syntax error: toml's own message, with its position.
+        let message = error("[run]\nseed = \n", &[]);
+        assert!(message.contains("my.toml") && message.contains("line 2"), "{message}");
+        // An override wins over the file, and the error says so.
+        let message = error("[run]\nnstep = 3\n", &["run.nstep=0"]);
+        assert!(message.contains("`run.nstep` (set by `run.nstep=0`)"), "{message}");
+    }
+
+    #[test]
+    fn a_resolved_config_file_is_checked_with_positions() {
+        let config = TrainConfig::resolve(Preset::Quick, None, &[]).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        let text = config.to_toml().unwrap().replace("nstep = 3", "nstep = 0");
+        std::fs::write(&path, &text).unwrap();
+        let line = text.lines().position(|l| l.starts_with("nstep")).unwrap() + 1;
+        let message = format!("{:#}", TrainConfig::load(&path).unwrap_err());
+        assert!(message.contains(&format!("{}:{line}:1: config field `run.nstep`", path.display())), "{message}");
     }
 }

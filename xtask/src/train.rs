@@ -16,8 +16,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use cde_agents::{Agent, DeviceChoice};
-use cde_core::{Action, DeviceKind, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, Observation, ReplayBuffer, TaskSpec};
+use cde_agents::{Agent, GateSource, burn_device};
+use cde_core::{Action, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, Observation, ReplayBuffer, TaskSpec};
 use cde_envs::TaskEnv;
 use cde_render::{Renderer, RendererBuilder};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -73,22 +73,70 @@ pub fn renderer(size: u32) -> Result<Arc<Renderer>> {
     Ok(Arc::new(renderer))
 }
 
-fn device_choice(kind: DeviceKind) -> DeviceChoice {
-    match kind {
-        DeviceKind::Flex => DeviceChoice::Flex,
-        DeviceKind::Wgpu => DeviceChoice::Wgpu,
-    }
+/// The pixel count of each ground-truth mask: what the replay keeps of the ground truth, for a
+/// visibility gate on the clean masks.
+fn clean_counts(truth: &[Mask]) -> Vec<u32> {
+    truth.iter().map(Mask::count).collect()
 }
 
-/// The masks of every frame of a stack, `[K, C, H, W]` bytes (0/1): RGBM's extra input channels.
-fn stacked_masks(stack: &FrameStack<Vec<Mask>>) -> Vec<u8> {
-    let mut out = Vec::new();
-    for masks in stack.iter() {
-        for mask in masks {
-            mask.write_bytes(&mut out);
-        }
+/// What the agent sees of the last `frame_stack` steps: the frames and the given masks of each,
+/// and the clean (ground-truth) pixel counts of the newest. Training and evaluation act through it.
+struct StackedObservation {
+    frames: FrameStack<Image>,
+    masks: FrameStack<Vec<Mask>>,
+    clean_counts: Vec<u32>,
+}
+
+impl StackedObservation {
+    fn new(frame_stack: usize) -> StackedObservation {
+        StackedObservation { frames: FrameStack::new(frame_stack), masks: FrameStack::new(frame_stack), clean_counts: Vec::new() }
     }
-    out
+
+    /// Starts an episode: the reset observation fills the whole stack.
+    fn reset(&mut self, rgb: Image, given: Vec<Mask>, clean_counts: Vec<u32>) {
+        self.frames.reset(rgb);
+        self.masks.reset(given);
+        self.clean_counts = clean_counts;
+    }
+
+    /// Adds the observation after a step, dropping the oldest.
+    fn push(&mut self, rgb: Image, given: Vec<Mask>, clean_counts: Vec<u32>) {
+        self.frames.push(rgb);
+        self.masks.push(given);
+        self.clean_counts = clean_counts;
+    }
+
+    /// The stacked frames, `[3K, H, W]`, oldest first.
+    fn chw(&self) -> Vec<u8> {
+        self.frames.to_chw()
+    }
+
+    /// The given masks of every stacked frame, `[K, C, H, W]` bytes (0/1): RGBM's extra input
+    /// channels, and what a `given` gate counts.
+    fn mask_input(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        for masks in self.masks.iter() {
+            for mask in masks {
+                mask.write_bytes(&mut out);
+            }
+        }
+        out
+    }
+
+    /// The newest frame's given masks.
+    fn newest_masks(&self) -> &[Mask] {
+        self.masks.latest().map_or(&[], Vec::as_slice)
+    }
+
+    /// `agent.act` on this stack, handing the agent what it reads in this mode: the masks (RGBM
+    /// input, or a `given` gate) and the clean counts (a `clean` gate).
+    fn act(&self, agent: &mut Agent, step: u64, eval_mode: bool) -> Result<Vec<f32>> {
+        let source = agent.gate_source(eval_mode);
+        let needs_masks = agent.config().method.components().mask_input || source == Some(GateSource::Given);
+        let masks = needs_masks.then(|| self.mask_input());
+        let clean = (source == Some(GateSource::Clean)).then_some(&self.clean_counts[..]);
+        Ok(agent.act(&self.chw(), masks.as_deref(), clean, step, eval_mode)?)
+    }
 }
 
 /// One training run: the DrQ-v2 `Workspace`.
@@ -121,7 +169,7 @@ impl Workspace {
         let masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, config.run.seed)?;
         let eval_masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, config.run.seed ^ EVAL_SEED_OFFSET)?;
         tracing::info!(masks = %masks.describe(), "mask source");
-        let device = device_choice(config.run.device).device()?;
+        let device = burn_device(config.run.device)?;
         let spec = config.run.replay_spec(task.concepts.len(), task.action_dim);
         let (replay, report) = ReplayBuffer::open(spec, run_dir)?;
         for skipped in &report.skipped {
@@ -197,8 +245,7 @@ impl Workspace {
                 .expect("progress template is valid"),
         );
         let mut episode = None;
-        let mut frames = FrameStack::<Image>::new(run.frame_stack);
-        let mut mask_frames = FrameStack::<Vec<Mask>>::new(run.frame_stack);
+        let mut stack = StackedObservation::new(run.frame_stack);
         let (mut episode_reward, mut episode_success, mut episode_start) = (0.0f64, false, Instant::now());
         let mut metrics_sum: Vec<(String, f64)> = Vec::new();
         let mut metrics_count = 0usize;
@@ -217,9 +264,10 @@ impl Workspace {
                 let obs = self.env.reset(seed)?;
                 self.masks.reset(seed)?;
                 let given = self.masks.masks(&obs.rgb, &obs.masks)?;
-                episode = Some(self.replay.start_episode(FrameRecord::new(&obs.rgb, &given, obs.ee_pos))?);
-                frames.reset(obs.rgb);
-                mask_frames.reset(given);
+                let clean = clean_counts(&obs.masks);
+                let record = FrameRecord::new(&obs.rgb, &given, obs.ee_pos).with_clean_counts(&clean);
+                episode = Some(self.replay.start_episode(record)?);
+                stack.reset(obs.rgb, given, clean);
                 (episode_reward, episode_success, episode_start) = (0.0, false, Instant::now());
             }
             if self.state.global_step % run.eval_every_steps() == 0 && run.num_eval_episodes > 0 {
@@ -227,9 +275,7 @@ impl Workspace {
             }
 
             // algorithm: act, then learn from the replay once the seed frames are in.
-            let obs_chw = frames.to_chw();
-            let masks_input = self.config.agent.method.uses_masks().then(|| stacked_masks(&mask_frames));
-            let action = self.agent.act(&obs_chw, masks_input.as_deref(), self.state.global_step, false)?;
+            let action = stack.act(&mut self.agent, self.state.global_step, false)?;
             if self.state.global_step >= run.num_seed_steps() && self.agent.should_update(self.state.global_step) && !self.replay.is_empty() {
                 // One batch buffer for the whole run: a batch of 256 is ~45 MB, not worth reallocating.
                 self.replay.sample_into(&mut batch, run.batch_size, true, &mut self.rng)?;
@@ -241,8 +287,10 @@ impl Workspace {
 
             let step = self.env.step(&Action::new(action.clone()))?;
             let (done, physics_blowup) = (step.done(), step.info.physics_blowup);
+            // The given masks are stored as masks; of the ground truth, only each concept's pixel count.
             let given = self.masks.masks(&step.obs.rgb, &step.obs.masks)?;
-            let record = FrameRecord::new(&step.obs.rgb, &given, step.obs.ee_pos);
+            let clean = clean_counts(&step.obs.masks);
+            let record = FrameRecord::new(&step.obs.rgb, &given, step.obs.ee_pos).with_clean_counts(&clean);
             episode.as_mut().expect("an episode is open").push(&action, step.reward, step.terminated, record)?;
             episode_reward += f64::from(step.reward);
             episode_success |= step.info.success;
@@ -251,8 +299,7 @@ impl Workspace {
             let frame = self.global_frame() as f64;
             let [x, y, z] = step.obs.ee_pos.map(f64::from);
             self.ee_log.write(&[("frame".into(), frame), ("x".into(), x), ("y".into(), y), ("z".into(), z)])?;
-            frames.push(step.obs.rgb);
-            mask_frames.push(given);
+            stack.push(step.obs.rgb, given, clean);
             progress.set_position(self.state.global_step);
             if rate_clock.elapsed().as_secs_f64() > 2.0 {
                 let seconds = rate_clock.elapsed().as_secs_f64();
@@ -411,8 +458,9 @@ pub struct EpisodeOutcome {
     pub frames: Vec<video::Panel>,
 }
 
-/// Runs one deterministic episode from `obs`. Masks are given to the agent only where its method
-/// reads them as input (RGBM); CDE decides visibility from its own decoder.
+/// Runs one deterministic episode from `obs`. The agent gets masks only where it reads them in
+/// evaluation (RGBM's input, or a `given` eval gate) and clean counts only for a `clean` eval gate;
+/// by default CDE decides visibility from its own decoder.
 pub fn run_episode(
     env: &mut TaskEnv,
     agent: &mut Agent,
@@ -422,29 +470,22 @@ pub fn run_episode(
     step: u64,
     record: bool,
 ) -> Result<EpisodeOutcome> {
-    let needs_masks = agent.config().method.components().mask_input;
-    let mut frames = FrameStack::<Image>::new(run.frame_stack);
-    let mut mask_frames = FrameStack::<Vec<Mask>>::new(run.frame_stack);
-    let mut given = masks.masks(&obs.rgb, &obs.masks)?;
-    frames.reset(obs.rgb.clone());
-    mask_frames.reset(given.clone());
+    let mut stack = StackedObservation::new(run.frame_stack);
+    stack.reset(obs.rgb.clone(), masks.masks(&obs.rgb, &obs.masks)?, clean_counts(&obs.masks));
     let mut outcome = EpisodeOutcome { reward: 0.0, length: 0, success: obs.success, frames: Vec::new() };
     let has_decoder = agent.config().method.components().positive_embedding;
     loop {
-        let obs_chw = frames.to_chw();
         if record {
-            let predicted = if has_decoder { agent.predicted_masks(&obs_chw, 1)?.remove(0) } else { Vec::new() };
-            outcome.frames.push(video::Panel { rgb: obs.rgb.clone(), given: given.clone(), predicted });
+            let predicted = if has_decoder { agent.predicted_masks(&stack.chw(), 1)?.remove(0) } else { Vec::new() };
+            outcome.frames.push(video::Panel { rgb: obs.rgb.clone(), given: stack.newest_masks().to_vec(), predicted });
         }
-        let masks_input = needs_masks.then(|| stacked_masks(&mask_frames));
-        let action = agent.act(&obs_chw, masks_input.as_deref(), step, true)?;
+        let action = stack.act(agent, step, true)?;
         let result = env.step(&Action::new(action))?;
         outcome.reward += f64::from(result.reward);
         outcome.length += 1;
         outcome.success |= result.info.success;
-        given = masks.masks(&result.obs.rgb, &result.obs.masks)?;
-        frames.push(result.obs.rgb.clone());
-        mask_frames.push(given.clone());
+        let given = masks.masks(&result.obs.rgb, &result.obs.masks)?;
+        stack.push(result.obs.rgb.clone(), given, clean_counts(&result.obs.masks));
         let done = result.done();
         obs = result.obs;
         if done {
@@ -506,7 +547,7 @@ pub fn eval(checkpoint: &Path, episodes: u32, seed: u64, out: Option<&Path>) -> 
     let checkpoint = if checkpoint.join("agent").is_dir() { checkpoint.to_path_buf() } else { latest_checkpoint(checkpoint)? };
     let config = TrainConfig::load(&checkpoint.join("config.toml"))?;
     let task = TaskSpec::get(&config.run.task)?;
-    let device = device_choice(config.run.device).device()?;
+    let device = burn_device(config.run.device)?;
     let mut agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
     let mut env = cde_envs::make_env(task.id, &config.env, Some(renderer(config.run.image_size)?))?;
     let mut masks = cde_core::mask_source_from_spec(&config.run.mask_source.to_string(), task, seed)?;

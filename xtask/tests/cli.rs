@@ -57,7 +57,7 @@ fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
     let output = run(&["train", "--method", "ppo"]);
     assert!(!output.status.success());
     let message = stderr(&output);
-    assert!(message.contains("`method`") && message.contains("`rgb`, `rgbm`, `rgb-drnd`, `rgbm-drnd`, `cde`"), "{message}");
+    assert!(message.contains("`agent.method`") && message.contains("`rgb`, `rgbm`, `rgb-drnd`, `rgbm-drnd`, `cde`"), "{message}");
 
     let output = run(&["train", "run.batch_size=0"]);
     assert!(!output.status.success());
@@ -66,6 +66,15 @@ fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
     let output = run(&["train", "agent.no_such_knob=1"]);
     assert!(!output.status.success());
     assert!(stderr(&output).contains("no_such_knob"), "{}", stderr(&output));
+
+    // A bad config file: the error gives the file, line and column, and the field.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("bad.toml");
+    std::fs::write(&file, "[run]\nseed = 2\nnstep = 'three'\n").unwrap();
+    let output = run(&["train", "--config", file.to_str().unwrap()]);
+    assert!(!output.status.success());
+    let message = stderr(&output);
+    assert!(message.contains(&format!("{}:3:1: config field `run.nstep`", file.display())), "{message}");
 
     let output = run(&["eval", "/nonexistent/run"]);
     assert!(!output.status.success());

@@ -1,12 +1,12 @@
 //! Checkpoints: a round trip gives the same actions and the same training; damaged or mismatched
 //! files are errors that name the file and the problem.
 
-use cde_agents::{Agent, DeviceChoice, Error, MANIFEST_FILE, Method, TENSORS_FILE};
+use cde_agents::{Agent, DeviceKind, Error, MANIFEST_FILE, Method, TENSORS_FILE, burn_device};
 
 use crate::common::{random_batch, random_observation, small_config};
 
 fn trained(method: Method, updates: u64) -> Agent {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let config = small_config(method);
     let mut agent = Agent::new(config.clone(), &device, 11).unwrap();
     for i in 0..updates {
@@ -17,7 +17,7 @@ fn trained(method: Method, updates: u64) -> Agent {
 
 #[test]
 fn round_trip_gives_identical_actions_and_training() {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     for method in [Method::Cde, Method::RgbmDrnd, Method::CdeRow3] {
         let mut agent = trained(method, 3);
         let dir = tempfile::tempdir().unwrap();
@@ -29,9 +29,9 @@ fn round_trip_gives_identical_actions_and_training() {
         for seed in 0..3 {
             let (obs, masks) = random_observation(&config, seed);
             let masks = Some(&masks[..]);
-            assert_eq!(agent.act(&obs, masks, 1_000, true).unwrap(), loaded.act(&obs, masks, 1_000, true).unwrap(), "{method}");
+            assert_eq!(agent.act(&obs, masks, None, 1_000, true).unwrap(), loaded.act(&obs, masks, None, 1_000, true).unwrap(), "{method}");
             // Sampled actions use the restored noise stream.
-            assert_eq!(agent.act(&obs, masks, 1_000, false).unwrap(), loaded.act(&obs, masks, 1_000, false).unwrap(), "{method}");
+            assert_eq!(agent.act(&obs, masks, None, 1_000, false).unwrap(), loaded.act(&obs, masks, None, 1_000, false).unwrap(), "{method}");
         }
         // Resumed training follows the original exactly (optimizer moments, target, rng, DRND).
         let batch = random_batch(&config, 4, 99);
@@ -41,19 +41,19 @@ fn round_trip_gives_identical_actions_and_training() {
 
 #[test]
 fn deployment_loads_and_acts_without_masks() {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let agent = trained(Method::Cde, 2);
     let dir = tempfile::tempdir().unwrap();
     agent.save(dir.path()).unwrap();
     let mut policy = Agent::load(dir.path(), &device).unwrap();
     let (obs, _) = random_observation(agent.config(), 5);
-    let action = policy.act(&obs, None, 0, true).unwrap();
+    let action = policy.act(&obs, None, None, 0, true).unwrap();
     assert_eq!(action.len(), agent.config().action_dim);
 }
 
 #[test]
 fn damaged_or_mismatched_files_are_named() {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let agent = trained(Method::Cde, 1);
     let dir = tempfile::tempdir().unwrap();
     agent.save(dir.path()).unwrap();

@@ -50,6 +50,8 @@ pub fn random_batch(config: &AgentConfig, batch_size: usize, seed: u64) -> Batch
         }
         out
     };
+    let obs_masks = masks(&mut rng);
+    let next_obs_masks = masks(&mut rng);
     Batch {
         batch_size,
         frame_stack: k,
@@ -59,13 +61,27 @@ pub fn random_batch(config: &AgentConfig, batch_size: usize, seed: u64) -> Batch
         action_dim: config.action_dim,
         obs: (0..frames).map(|_| rng.random()).collect(),
         next_obs: (0..frames).map(|_| rng.random()).collect(),
-        obs_masks: masks(&mut rng),
-        next_obs_masks: masks(&mut rng),
+        // Clean counts equal to the given masks' counts (the ground-truth source).
+        obs_clean_counts: newest_counts(&obs_masks, batch_size, k, c, s * s),
+        next_obs_clean_counts: newest_counts(&next_obs_masks, batch_size, k, c, s * s),
+        obs_masks,
+        next_obs_masks,
         action: (0..batch_size * config.action_dim).map(|_| rng.random_range(-1.0..1.0)).collect(),
         reward: (0..batch_size).map(|_| rng.random_range(0.0..1.0)).collect(),
         discount: (0..batch_size).map(|_| if rng.random_bool(0.1) { 0.0 } else { 0.99f32.powi(3) }).collect(),
         ee_pos: vec![0.0; batch_size * 3],
     }
+}
+
+/// The pixel count of each concept in the newest frame of `[B, K, C, H, W]` masks: `[B, C]`.
+pub fn newest_counts(masks: &[u8], batch_size: usize, k: usize, c: usize, plane: usize) -> Vec<u32> {
+    let mut out = Vec::with_capacity(batch_size * c);
+    for sample in masks.chunks_exact((k * c * plane).max(1)).take(batch_size) {
+        for mask in sample[(k - 1) * c * plane..].chunks_exact(plane) {
+            out.push(mask.iter().filter(|&&m| m != 0).count() as u32);
+        }
+    }
+    out
 }
 
 /// One observation of random pixels `[3K, H, W]` and its masks `[K, C, H, W]`.

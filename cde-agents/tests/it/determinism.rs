@@ -1,11 +1,11 @@
 //! A seed fixes a run on the CPU, and the critic learns a fixed batch.
 
-use cde_agents::{Agent, AgentConfig, DeviceChoice, Method, Metrics, names};
+use cde_agents::{Agent, AgentConfig, DeviceKind, Method, Metrics, burn_device, names};
 
 use crate::common::{random_batch, small_config};
 
 fn run(config: &AgentConfig, seed: u64, updates: u64) -> Vec<Metrics> {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let mut agent = Agent::new(config.clone(), &device, seed).unwrap();
     (0..updates).map(|i| agent.update(&random_batch(config, 8, i), 50 + i).unwrap()).collect()
 }
@@ -26,7 +26,7 @@ fn same_seed_same_losses() {
 fn repeated_updates_on_a_fixed_batch_drive_the_critic_loss_down() {
     for method in [Method::Rgb, Method::Cde] {
         let config = AgentConfig { lr: 1e-3, ..small_config(method) };
-        let device = DeviceChoice::Flex.device().unwrap();
+        let device = burn_device(DeviceKind::Flex).unwrap();
         let mut agent = Agent::new(config.clone(), &device, 1).unwrap();
         let batch = random_batch(&config, 16, 0);
         let losses: Vec<f64> =

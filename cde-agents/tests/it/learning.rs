@@ -2,7 +2,7 @@
 //! budget, through the same config fields users have (a 32x32 frame, 16 filters, narrow heads,
 //! batch 64), with cde-core's replay buffer (n-step 3, random shift) in between.
 
-use cde_agents::{Agent, AgentConfig, DeviceChoice, Method};
+use cde_agents::{Agent, AgentConfig, DeviceKind, Method, burn_device};
 use cde_core::{FrameRecord, Image, Mask, ReplayBuffer, ReplaySpec, hwc_to_chw};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -64,7 +64,7 @@ fn evaluate(seed: u64, mut policy: impl FnMut(&[u8], &[u8]) -> Vec<f32>) -> f64 
 /// Trains `method` for [`TRAIN_STEPS`] env steps.
 fn train(method: Method, seed: u64) -> Agent {
     let config = config(method);
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let mut agent = Agent::new(config.clone(), &device, seed).unwrap();
     let spec = ReplaySpec {
         height: SIZE as u32,
@@ -82,7 +82,7 @@ fn train(method: Method, seed: u64) -> Agent {
     let (mut frame, mut mask): (Image, Mask) = env.reset();
     let mut episode = replay.start_episode(FrameRecord::new(&frame, std::slice::from_ref(&mask), [0.0; 3])).unwrap();
     for step in 0..TRAIN_STEPS {
-        let action = agent.act(&chw(&frame), Some(&mask.to_bytes()), step, false).unwrap();
+        let action = agent.act(&chw(&frame), Some(&mask.to_bytes()), None, step, false).unwrap();
         if step >= SEED_STEPS && agent.should_update(step) {
             let batch = replay.sample(64, true, &mut sample_rng).unwrap();
             agent.update(&batch, step).unwrap();
@@ -124,7 +124,7 @@ fn assert_learns(method: Method) {
     let mut agent = train(method, seed);
     // The deterministic policy; for CDE the gate comes from its own predicted masks, as at
     // deployment (no mask source).
-    let learned = evaluate(seed + 3, |obs, _mask| agent.act(obs, None, TRAIN_STEPS, true).unwrap());
+    let learned = evaluate(seed + 3, |obs, _mask| agent.act(obs, None, None, TRAIN_STEPS, true).unwrap());
     println!("{method}: random policy {random:.2}, trained {learned:.2}");
     if method.components().positive_embedding {
         let iou = mask_iou(&agent, seed + 4);

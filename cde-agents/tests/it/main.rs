@@ -4,6 +4,7 @@ mod checkpoint;
 mod common;
 mod determinism;
 mod dot_env;
+mod gate;
 mod learning;
 mod shapes;
 mod wgpu;

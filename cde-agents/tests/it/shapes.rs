@@ -1,6 +1,6 @@
 //! Every variant builds, acts and updates, at a small size and at the paper's full size.
 
-use cde_agents::{Agent, AgentConfig, DeviceChoice, Error, Method, names};
+use cde_agents::{Agent, AgentConfig, DeviceKind, Error, Method, burn_device, names};
 
 use crate::common::{random_batch, random_observation, small_config};
 
@@ -39,23 +39,23 @@ fn method_metrics(method: Method) -> Vec<&'static str> {
 
 fn exercise(config: AgentConfig, batch_size: usize) {
     let method = config.method;
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let mut agent = Agent::new(config.clone(), &device, 3).unwrap();
     let (obs, masks) = random_observation(&config, 1);
     let a = config.action_dim;
 
     // Training-time acting gets the given masks; evaluation needs them only for RGBM.
-    let action = agent.act(&obs, Some(&masks), 10_000, false).unwrap();
+    let action = agent.act(&obs, Some(&masks), None, 10_000, false).unwrap();
     assert_eq!(action.len(), a, "{method}");
     assert!(action.iter().all(|x| x.abs() < 1.0), "{method}: {action:?}");
     let eval_masks = method.components().mask_input.then_some(&masks[..]);
-    let mean = agent.act(&obs, eval_masks, 10_000, true).unwrap();
+    let mean = agent.act(&obs, eval_masks, None, 10_000, true).unwrap();
     assert_eq!(mean.len(), a);
     let mut two = obs.clone();
     two.extend_from_slice(&obs);
     let mut two_masks = masks.clone();
     two_masks.extend_from_slice(&masks);
-    let batched = agent.act_batch(&two, eval_masks.map(|_| &two_masks[..]), 2, 10_000, true).unwrap();
+    let batched = agent.act_batch(&two, eval_masks.map(|_| &two_masks[..]), None, 2, 10_000, true).unwrap();
     assert_eq!(batched.len(), 2 * a);
     for (x, y) in batched[..a].iter().zip(&mean) {
         assert!((x - y).abs() < 1e-5, "{method}: batched and single acting differ: {batched:?} vs {mean:?}");
@@ -116,16 +116,16 @@ fn full_size_variants() {
 
 #[test]
 fn bad_inputs_are_errors_that_say_why() {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let config = small_config(Method::Cde);
     let mut agent = Agent::new(config.clone(), &device, 0).unwrap();
     let (obs, masks) = random_observation(&config, 0);
 
-    let err = agent.act(&obs[1..], Some(&masks), 0, false).unwrap_err().to_string();
+    let err = agent.act(&obs[1..], Some(&masks), None, 0, false).unwrap_err().to_string();
     assert!(err.contains("observation") && err.contains("bytes"), "{err}");
-    let err = agent.act(&obs, None, 10_000, false).unwrap_err().to_string();
+    let err = agent.act(&obs, None, None, 10_000, false).unwrap_err().to_string();
     assert!(err.contains("gate_source_train"), "{err}");
-    assert!(agent.act(&obs, None, 10_000, true).is_ok(), "deployment needs no masks");
+    assert!(agent.act(&obs, None, None, 10_000, true).is_ok(), "deployment needs no masks");
 
     let mut batch = random_batch(&config, 2, 0);
     batch.frame_stack = 3;
@@ -138,7 +138,7 @@ fn bad_inputs_are_errors_that_say_why() {
 
     let rgbm = small_config(Method::Rgbm);
     let mut agent = Agent::new(rgbm, &device, 0).unwrap();
-    let err = agent.act(&obs, None, 10_000, true).unwrap_err();
+    let err = agent.act(&obs, None, None, 10_000, true).unwrap_err();
     assert!(matches!(err, Error::MasksRequired { .. }), "{err}");
 
     let mut bad = small_config(Method::Cde);
@@ -149,13 +149,13 @@ fn bad_inputs_are_errors_that_say_why() {
 
 #[test]
 fn uniform_exploration_then_the_policy() {
-    let device = DeviceChoice::Flex.device().unwrap();
+    let device = burn_device(DeviceKind::Flex).unwrap();
     let config = AgentConfig { num_expl_steps: 100, ..small_config(Method::Rgb) };
     let mut agent = Agent::new(config.clone(), &device, 0).unwrap();
     let (obs, _) = random_observation(&config, 0);
     // Uniform actions fill [-1, 1); the policy's mean under eval stays the same at every step.
-    let early: Vec<f32> = (0..50).flat_map(|_| agent.act(&obs, None, 5, false).unwrap()).collect();
+    let early: Vec<f32> = (0..50).flat_map(|_| agent.act(&obs, None, None, 5, false).unwrap()).collect();
     assert!(early.iter().any(|x| *x > 0.5) && early.iter().any(|x| *x < -0.5));
-    assert_eq!(agent.act(&obs, None, 5, true).unwrap(), agent.act(&obs, None, 500, true).unwrap());
+    assert_eq!(agent.act(&obs, None, None, 5, true).unwrap(), agent.act(&obs, None, None, 500, true).unwrap());
     assert!(agent.should_update(4) && !agent.should_update(5));
 }

@@ -2,7 +2,7 @@
 //! give the losses flex gives, within float tolerance. Initial weights and all random draws come
 //! from the agent's CPU streams, so both devices start from identical networks.
 
-use cde_agents::{Agent, DeviceChoice, Method, names};
+use cde_agents::{Agent, DeviceKind, Method, burn_device, names};
 
 use crate::common::{random_batch, random_observation, small_config};
 
@@ -17,13 +17,13 @@ fn close(a: f64, b: f64) -> bool {
 #[cfg(feature = "wgpu")]
 fn wgpu_matches_flex() {
     let config = small_config(Method::Cde);
-    let flex = DeviceChoice::Flex.device().unwrap();
-    let gpu = DeviceChoice::Wgpu.device().unwrap();
+    let flex = burn_device(DeviceKind::Flex).unwrap();
+    let gpu = burn_device(DeviceKind::Wgpu).unwrap();
     let mut on_flex = Agent::new(config.clone(), &flex, 21).unwrap();
     let mut on_gpu = Agent::new(config.clone(), &gpu, 21).unwrap();
     let (obs, masks) = random_observation(&config, 3);
-    let a = on_flex.act(&obs, Some(&masks), 1_000, true).unwrap();
-    let b = on_gpu.act(&obs, Some(&masks), 1_000, true).unwrap();
+    let a = on_flex.act(&obs, Some(&masks), None, 1_000, true).unwrap();
+    let b = on_gpu.act(&obs, Some(&masks), None, 1_000, true).unwrap();
     for (x, y) in a.iter().zip(&b) {
         assert!((x - y).abs() < 1e-4, "initial actions differ: {a:?} vs {b:?}");
     }

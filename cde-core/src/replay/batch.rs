@@ -35,6 +35,12 @@ pub struct Batch {
     pub obs_masks: Vec<u8>,
     /// `[B, K, C, H, W]` of 0/1, with the same shift as that sample's `next_obs`.
     pub next_obs_masks: Vec<u8>,
+    /// `[B, C]`: the pixel count of each concept's clean (ground-truth) mask in the newest frame
+    /// of `obs`, counted on the unshifted frame: what the visibility gate counts with
+    /// `gate_source = clean`.
+    pub obs_clean_counts: Vec<u32>,
+    /// `[B, C]`: the same for the newest frame of `next_obs`.
+    pub next_obs_clean_counts: Vec<u32>,
     /// `[B, A]`: the action taken at `obs`.
     pub action: Vec<f32>,
     /// `[B]`: `sum_{i<n} (prod_{k<i} gamma * d[idx+k]) * r[idx+i]`, DrQ-v2's n-step reward.
@@ -110,6 +116,8 @@ impl Batch {
         self.next_obs.resize(frames, 0);
         self.obs_masks.resize(masks, 0);
         self.next_obs_masks.resize(masks, 0);
+        self.obs_clean_counts.resize(batch_size * num_concepts, 0);
+        self.next_obs_clean_counts.resize(batch_size * num_concepts, 0);
         self.action.resize(batch_size * action_dim, 0.0);
         self.reward.resize(batch_size, 0.0);
         self.discount.resize(batch_size, 0.0);

@@ -1,5 +1,6 @@
 //! One episode as the buffer keeps it: every frame once (CHW u8), every given mask bit-packed by
-//! rows, and DrQ-v2's per-step action, reward and discount, with step 0 the reset step.
+//! rows, the clean (ground-truth) pixel count of every concept, and DrQ-v2's per-step action,
+//! reward and discount, with step 0 the reset step.
 
 use crate::frame_stack::hwc_to_chw;
 use crate::image::Image;
@@ -11,23 +12,37 @@ use super::{ReplayError, ReplaySpec};
 pub(crate) const RGB_CHANNELS: usize = 3;
 
 /// What the buffer keeps of one observation: the frame, the masks the agent was **given** (from
-/// its [`MaskSource`](crate::MaskSource), possibly noisy: not the ground truth), and the
-/// end-effector position.
+/// its [`MaskSource`](crate::MaskSource), possibly noisy: not the ground truth), the pixel count
+/// of each concept's **clean** (ground-truth) mask, and the end-effector position.
+///
+/// The clean counts are all a visibility gate `p = 1[count >= eps]` needs, so the agent can gate
+/// on the ground truth (`gate_source = clean`) while learning from noisy masks, without a second
+/// mask per frame in the buffer.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameRecord<'a> {
     /// The RGB frame, `height x width x 3`.
     pub rgb: &'a Image,
     /// One given mask per concept, each `height x width`; empty for the RGB baseline.
     pub masks: &'a [Mask],
+    /// The pixel count of each concept's ground-truth mask, one per entry of `masks`. `None`: the
+    /// given masks are the ground truth, and their own counts are stored.
+    pub clean_counts: Option<&'a [u32]>,
     /// End-effector position in world coordinates (m). Stored as given, even if non-finite after
     /// a physics blow-up: it is logged, never learned from.
     pub ee_pos: [f32; 3],
 }
 
 impl<'a> FrameRecord<'a> {
-    /// Bundles the parts of an observation the buffer stores.
+    /// Bundles the parts of an observation the buffer stores. The given masks are taken as the
+    /// ground truth too; call [`FrameRecord::with_clean_counts`] when they are degraded.
     pub fn new(rgb: &'a Image, masks: &'a [Mask], ee_pos: [f32; 3]) -> FrameRecord<'a> {
-        FrameRecord { rgb, masks, ee_pos }
+        FrameRecord { rgb, masks, clean_counts: None, ee_pos }
+    }
+
+    /// The same record with the ground-truth pixel count of each concept (`Mask::count` of the
+    /// env's masks), for when `masks` come from a noisy or learned source.
+    pub fn with_clean_counts(self, clean_counts: &'a [u32]) -> FrameRecord<'a> {
+        FrameRecord { clean_counts: Some(clean_counts), ..self }
     }
 }
 
@@ -39,6 +54,8 @@ pub(crate) struct Columns {
     pub frames: Vec<u8>,
     /// `[steps + 1, C, H, row_bytes]`: bit `x % 8` of byte `x / 8` of a row is pixel `x`.
     pub masks: Vec<u8>,
+    /// `[steps + 1, C]`: pixels of each concept's ground-truth mask.
+    pub clean_counts: Vec<u32>,
     /// `[steps + 1, 3]`.
     pub ee_pos: Vec<f32>,
     /// `[steps + 1, A]`; row 0 is zeros.
@@ -53,6 +70,7 @@ impl Columns {
     fn shrink_to_fit(&mut self) {
         self.frames.shrink_to_fit();
         self.masks.shrink_to_fit();
+        self.clean_counts.shrink_to_fit();
         self.ee_pos.shrink_to_fit();
         self.actions.shrink_to_fit();
         self.rewards.shrink_to_fit();
@@ -62,7 +80,8 @@ impl Columns {
     pub fn heap_bytes(&self) -> usize {
         self.frames.capacity()
             + self.masks.capacity()
-            + 4 * (self.ee_pos.capacity()
+            + 4 * (self.clean_counts.capacity()
+                + self.ee_pos.capacity()
                 + self.actions.capacity()
                 + self.rewards.capacity()
                 + self.discounts.capacity())
@@ -213,12 +232,25 @@ impl EpisodeBuilder {
                 });
             }
         }
+        if let Some(counts) = frame.clean_counts {
+            if counts.len() != spec.num_concepts {
+                return Err(ReplayError::CleanCountLength { expected: spec.num_concepts, got: counts.len() });
+            }
+            let pixels = spec.plane_len();
+            if let Some(concept) = counts.iter().position(|&count| count as usize > pixels) {
+                return Err(ReplayError::CleanCountTooLarge { concept, count: counts[concept], pixels });
+            }
+        }
         let columns = &mut self.columns;
         let start = columns.frames.len();
         columns.frames.resize(start + spec.frame_bytes(), 0);
         hwc_to_chw(rgb, &mut columns.frames[start..]);
         for mask in frame.masks {
             pack_mask_rows(mask, &mut columns.masks);
+        }
+        match frame.clean_counts {
+            Some(counts) => columns.clean_counts.extend_from_slice(counts),
+            None => columns.clean_counts.extend(frame.masks.iter().map(Mask::count)),
         }
         columns.ee_pos.extend_from_slice(&frame.ee_pos);
         Ok(())
@@ -299,6 +331,12 @@ impl StoredEpisode {
         }
         Mask::from_bytes(self.spec.width, self.spec.height, &bytes)
             .expect("a stored mask has the spec's size")
+    }
+
+    /// The pixel count of each concept's clean (ground-truth) mask at step `t`, `[C]`.
+    pub fn clean_counts(&self, t: usize) -> &[u32] {
+        let concepts = self.spec.num_concepts;
+        &self.columns.clean_counts[t * concepts..(t + 1) * concepts]
     }
 
     /// The action of step `t` (zeros for `t = 0`).

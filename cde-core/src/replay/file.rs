@@ -3,19 +3,24 @@
 //! ```text
 //! offset  bytes  field
 //!      0      8  magic  b"CDEEPIS\0"
-//!      8      4  format version (1)
+//!      8      4  format version (2)
 //!     12      4  height (px)          16  4  width (px)
 //!     20      4  num_concepts         24  4  action_dim
 //!     28      4  num_steps (T)        32  4  flags (bit 0: ended on a true terminal)
 //!     36      8  episode index
 //!     44      .  frames   [(T+1), 3, H, W] u8
 //!             .  masks    [(T+1), C, H, ceil(W/8)] u8, rows bit-packed LSB first
+//!             .  clean    [(T+1), C] u32: pixels of each concept's ground-truth mask
 //!             .  ee_pos   [(T+1), 3] f32      actions [(T+1), A] f32
 //!             .  rewards  [T+1] f32           discounts [T+1] f32
 //!  end-4      4  CRC-32 (IEEE) of bytes [0, end-4)
 //! ```
 //! All integers and floats little-endian. Files are written to `<name>.tmp`, synced, then renamed
 //! (and the directory synced), so a reader only ever sees complete files or leftover `.tmp` files.
+//!
+//! Version 1 had no `clean` column. An intact file of another version is reported as such
+//! ([`ReplayError::UnsupportedFormat`](super::ReplayError::UnsupportedFormat)), never read with
+//! this layout; the checksum, always the last 4 bytes, tells an intact old file from a damaged one.
 
 use std::fs;
 use std::io::Write;
@@ -25,7 +30,8 @@ use super::episode::{Columns, StoredEpisode};
 use super::{ReplayError, ReplaySpec};
 
 const MAGIC: &[u8; 8] = b"CDEEPIS\0";
-const FORMAT_VERSION: u32 = 1;
+/// The version written, and the only one read.
+pub(crate) const FORMAT_VERSION: u32 = 2;
 const HEADER_BYTES: usize = 44;
 const CHECKSUM_BYTES: usize = 4;
 const FLAG_TERMINATED: u32 = 1;
@@ -96,6 +102,9 @@ pub(crate) fn encode(episode: &StoredEpisode) -> Vec<u8> {
     out.extend_from_slice(&episode.index.to_le_bytes());
     out.extend_from_slice(&columns.frames);
     out.extend_from_slice(&columns.masks);
+    for count in &columns.clean_counts {
+        out.extend_from_slice(&count.to_le_bytes());
+    }
     push_f32s(&mut out, &columns.ee_pos);
     push_f32s(&mut out, &columns.actions);
     push_f32s(&mut out, &columns.rewards);
@@ -113,6 +122,8 @@ pub(crate) enum DecodeError {
     Corrupt(String),
     /// Intact but recorded with other frame sizes, concepts or action size than the buffer's spec.
     Incompatible(String),
+    /// Intact (its checksum holds) but in another version of the format.
+    UnsupportedVersion(u32),
 }
 
 fn read_u32(bytes: &[u8], offset: usize) -> u32 {
@@ -141,7 +152,13 @@ pub(crate) fn decode(
     }
     let version = read_u32(bytes, 8);
     if version != FORMAT_VERSION {
-        return corrupt(format!("format version {version}, this build reads {FORMAT_VERSION}"));
+        // Every version ends with the CRC of the rest, so an intact file of another version is
+        // told apart from a damaged header without knowing its layout.
+        let (body, checksum) = bytes.split_at(bytes.len() - CHECKSUM_BYTES);
+        if crc32(body) == u32::from_le_bytes(checksum.try_into().expect("4 bytes")) {
+            return Err(DecodeError::UnsupportedVersion(version));
+        }
+        return corrupt(format!("checksum mismatch, and its header states format version {version} (this build reads {FORMAT_VERSION})"));
     }
     let height = read_u32(bytes, 12);
     let width = read_u32(bytes, 16);
@@ -192,6 +209,12 @@ pub(crate) fn decode(
     cursor += frames_len;
     let masks = body[cursor..cursor + masks_len].to_vec();
     cursor += masks_len;
+    let clean_len = (num_steps + 1) * num_concepts;
+    let clean_counts: Vec<u32> = body[cursor..cursor + 4 * clean_len]
+        .chunks_exact(4)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+        .collect();
+    cursor += 4 * clean_len;
     let ee_pos = read_f32s(body, 3 * (num_steps + 1), &mut cursor);
     let actions = read_f32s(body, action_dim * (num_steps + 1), &mut cursor);
     let rewards = read_f32s(body, num_steps + 1, &mut cursor);
@@ -202,7 +225,7 @@ pub(crate) fn decode(
         num_steps,
         terminated: flags & FLAG_TERMINATED != 0,
         spec: spec.clone(),
-        columns: Columns { frames, masks, ee_pos, actions, rewards, discounts },
+        columns: Columns { frames, masks, clean_counts, ee_pos, actions, rewards, discounts },
     })
 }
 

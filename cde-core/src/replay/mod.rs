@@ -50,6 +50,24 @@ pub enum ReplayError {
         /// Masks passed.
         got: usize,
     },
+    /// The number of clean (ground-truth) pixel counts is not the buffer's number of concepts.
+    #[error("got {got} clean mask counts per frame but the replay buffer stores {expected} (one per concept)")]
+    CleanCountLength {
+        /// Concepts in the spec.
+        expected: usize,
+        /// Counts passed.
+        got: usize,
+    },
+    /// A clean pixel count larger than the frame: it was not counted on a mask of this size.
+    #[error("clean mask count of concept {concept} is {count}, more than the {pixels} pixels of a frame")]
+    CleanCountTooLarge {
+        /// Index of the concept.
+        concept: usize,
+        /// The count passed.
+        count: u32,
+        /// Pixels of one frame.
+        pixels: usize,
+    },
     /// An action with the wrong number of components.
     #[error("action has {got} components but the replay buffer stores {expected}")]
     ActionLength {
@@ -115,6 +133,21 @@ pub enum ReplayError {
         path: PathBuf,
         /// What differs.
         reason: String,
+    },
+    /// An intact episode file in another version of the file format (version 1 files predate the
+    /// clean mask counts): this build does not guess at its layout.
+    #[error(
+        "{path}: replay file format version {version}, but this build reads only version {supported} \
+         (version 2 added the clean mask counts of the visibility gate); start a new run directory, \
+         or resume this one with the build that wrote it"
+    )]
+    UnsupportedFormat {
+        /// The file.
+        path: PathBuf,
+        /// The version its header states.
+        version: u32,
+        /// The version this build reads and writes.
+        supported: u32,
     },
     /// A file-system operation failed.
     #[error("{path}: {source}")]
@@ -203,11 +236,11 @@ impl ReplaySpec {
         self.height as usize * self.mask_row_bytes()
     }
 
-    /// Bytes stored per frame: RGB, masks, ee_pos, action, reward and discount (22 128 for 84x84
-    /// with one concept and 4-d actions).
+    /// Bytes stored per frame: RGB, masks, clean mask counts, ee_pos, action, reward and discount
+    /// (22 132 for 84x84 with one concept and 4-d actions).
     pub fn bytes_per_step(&self) -> usize {
         self.frame_bytes()
-            + self.num_concepts * self.packed_mask_bytes()
+            + self.num_concepts * (self.packed_mask_bytes() + 4)
             + 4 * (3 + self.action_dim + 2)
     }
 
@@ -226,7 +259,7 @@ impl ReplaySpec {
     fn checked_episode_payload_bytes(&self, num_steps: usize) -> Option<usize> {
         let frames = num_steps.checked_add(1)?;
         let per_step = (self.frame_bytes())
-            .checked_add(self.num_concepts.checked_mul(self.packed_mask_bytes())?)?
+            .checked_add(self.num_concepts.checked_mul(self.packed_mask_bytes().checked_add(4)?)?)?
             .checked_add(self.action_dim.checked_add(5)?.checked_mul(4)?)?;
         frames.checked_mul(per_step)
     }
@@ -259,10 +292,11 @@ pub struct LoadReport {
 /// DrQ-v2's replay buffer on u8 frames.
 ///
 /// **Layout.** Each finished episode is one [`StoredEpisode`] holding its `T + 1` frames once (CHW
-/// u8; stacks are rebuilt when sampling, never stored), its given masks bit-packed by rows, and
-/// per-step `ee_pos`, action, reward and discount, with step 0 the reset step as DrQ-v2's
-/// `replay_buffer.py` stores it (zero action, reward 0, discount 1). A step takes
-/// [`ReplaySpec::bytes_per_step`] bytes: 22 128 at 84x84 with one concept.
+/// u8; stacks are rebuilt when sampling, never stored), its given masks bit-packed by rows, the
+/// pixel count of each concept's clean (ground-truth) mask (a u32 per concept, for the clean
+/// visibility gate), and per-step `ee_pos`, action, reward and discount, with step 0 the reset
+/// step as DrQ-v2's `replay_buffer.py` stores it (zero action, reward 0, discount 1). A step takes
+/// [`ReplaySpec::bytes_per_step`] bytes: 22 132 at 84x84 with one concept.
 ///
 /// **Sampling** follows spec/algorithms.md section 1.6 exactly (see [`Batch`]); episodes shorter
 /// than `nstep` are kept but never sampled, and, as in DrQ-v2, the last `nstep - 1` actions of an
@@ -337,7 +371,8 @@ impl ReplayBuffer {
     /// The newest episodes are loaded, up to the capacity (older intact ones are evicted and their
     /// files deleted, as eviction during the run would have). A truncated or corrupt file is
     /// skipped with a `tracing` warning naming it and listed in the report; loading goes on. An
-    /// intact file recorded with other frame sizes, concepts or action size is an error.
+    /// intact file recorded with other frame sizes, concepts or action size is an error, and so is
+    /// an intact file in another version of the file format ([`ReplayError::UnsupportedFormat`]).
     pub fn load(spec: ReplaySpec, run_dir: impl AsRef<Path>) -> Result<(ReplayBuffer, LoadReport), ReplayError> {
         let dir = run_dir.as_ref().join(REPLAY_DIR_NAME);
         if !dir.is_dir() {
@@ -401,6 +436,9 @@ impl ReplayBuffer {
                 Err(DecodeError::Corrupt(reason)) => skip(&mut report, path, reason),
                 Err(DecodeError::Incompatible(reason)) => {
                     return Err(ReplayError::IncompatibleEpisode { path, reason });
+                }
+                Err(DecodeError::UnsupportedVersion(version)) => {
+                    return Err(ReplayError::UnsupportedFormat { path, version, supported: file::FORMAT_VERSION });
                 }
             }
         }
@@ -584,6 +622,11 @@ impl ReplayBuffer {
                 let masks_out = &mut masks_out[b * stack_mask_bytes..(b + 1) * stack_mask_bytes];
                 self.write_stack(episode, t, shift, rgb_out, masks_out, &mut scratch);
             }
+            // The clean counts of each stack's newest frame (of the unshifted frame: the gate asks
+            // whether the object is in view, not how much of it the crop kept).
+            let counts = b * concepts..(b + 1) * concepts;
+            batch.obs_clean_counts[counts.clone()].copy_from_slice(episode.clean_counts(idx - 1));
+            batch.next_obs_clean_counts[counts].copy_from_slice(episode.clean_counts(idx + nstep - 1));
 
             // algorithm: DrQ-v2 n-step reward and discount.
             let mut reward = 0.0f32;

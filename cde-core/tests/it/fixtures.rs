@@ -45,6 +45,16 @@ pub fn masks_of(rgb: &Image, num_concepts: usize) -> Vec<Mask> {
     (0..num_concepts).map(|c| mask_of(rgb, c)).collect()
 }
 
+/// The clean (ground-truth) pixel count of `concept` at frame `t`: unrelated to the given mask
+/// (as with noisy masks), distinct per frame, and within the 144 pixels of a frame.
+pub fn clean_count(episode: u64, t: usize, concept: usize) -> u32 {
+    ((episode as usize * 37 + t * 11 + concept * 5) % (SIZE * SIZE) as usize) as u32
+}
+
+pub fn clean_counts(episode: u64, t: usize, num_concepts: usize) -> Vec<u32> {
+    (0..num_concepts).map(|c| clean_count(episode, t, c)).collect()
+}
+
 /// The action of step `t`: `[episode, t]`, so a sample's action tells its `idx`.
 pub fn action(episode: u64, t: usize) -> [f32; ACTION_DIM] {
     [episode as f32, t as f32]
@@ -60,15 +70,17 @@ pub fn build_episode(buffer: &ReplayBuffer, episode: u64, rewards: &[f32], termi
     let concepts = buffer.spec().num_concepts;
     let first = frame(episode, 0);
     let first_masks = masks_of(&first, concepts);
-    let mut builder = buffer.start_episode(FrameRecord::new(&first, &first_masks, ee_pos(episode, 0))).unwrap();
+    let first_counts = clean_counts(episode, 0, concepts);
+    let first_record = FrameRecord::new(&first, &first_masks, ee_pos(episode, 0)).with_clean_counts(&first_counts);
+    let mut builder = buffer.start_episode(first_record).unwrap();
     for (i, &reward) in rewards.iter().enumerate() {
         let t = i + 1;
         let next = frame(episode, t);
         let next_masks = masks_of(&next, concepts);
+        let next_counts = clean_counts(episode, t, concepts);
+        let record = FrameRecord::new(&next, &next_masks, ee_pos(episode, t)).with_clean_counts(&next_counts);
         let is_last = t == rewards.len();
-        builder
-            .push(&action(episode, t), reward, terminated && is_last, FrameRecord::new(&next, &next_masks, ee_pos(episode, t)))
-            .unwrap();
+        builder.push(&action(episode, t), reward, terminated && is_last, record).unwrap();
     }
     builder
 }

@@ -197,3 +197,78 @@ fn a_run_directory_of_another_configuration_is_an_error() {
     let err = ReplayBuffer::load(fixtures::spec(1, 3, 1_000), empty.path()).unwrap_err();
     assert!(matches!(err, ReplayError::MissingDir { .. }), "{err}");
 }
+
+#[test]
+fn clean_counts_round_trip_through_the_file_and_come_back_in_batches() {
+    let run = tempfile::tempdir().unwrap();
+    let spec = fixtures::spec(2, 3, 1_000);
+    let original = persisted(run.path(), &spec);
+    let (restored, _) = ReplayBuffer::load(spec.clone(), run.path()).unwrap();
+    for episode in restored.episodes() {
+        for t in 0..=episode.num_steps() {
+            assert_eq!(episode.clean_counts(t), fixtures::clean_counts(episode.index(), t, 2), "episode {} step {t}", episode.index());
+        }
+    }
+    assert!(original.episodes().eq(restored.episodes()));
+
+    // Each sample carries the clean counts of its stacks' newest frames: idx - 1 and idx + n - 1.
+    let batch = restored.sample(64, true, &mut ChaCha8Rng::seed_from_u64(9)).unwrap();
+    assert_eq!((batch.obs_clean_counts.len(), batch.next_obs_clean_counts.len()), (64 * 2, 64 * 2));
+    for b in 0..64 {
+        let action = &batch.action[b * fixtures::ACTION_DIM..(b + 1) * fixtures::ACTION_DIM];
+        let (episode, idx) = (action[0] as u64, action[1] as usize);
+        assert_eq!(batch.obs_clean_counts[2 * b..2 * b + 2], fixtures::clean_counts(episode, idx - 1, 2)[..]);
+        assert_eq!(batch.next_obs_clean_counts[2 * b..2 * b + 2], fixtures::clean_counts(episode, idx + spec.nstep - 1, 2)[..]);
+    }
+}
+
+/// Bit-at-a-time CRC-32 (IEEE), to forge files of another format version.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &byte in bytes {
+        crc ^= u32::from(byte);
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+/// `bytes` of a format 2 file with one concept, rewritten as format 1 wrote it: no clean counts.
+fn as_format_1(bytes: &[u8], spec: &ReplaySpec, num_steps: usize) -> Vec<u8> {
+    const HEADER: usize = 44;
+    let frames_and_masks = (num_steps + 1) * (spec.frame_bytes() + spec.num_concepts * spec.packed_mask_bytes());
+    let clean = (num_steps + 1) * spec.num_concepts * 4;
+    let mut old = bytes[..HEADER + frames_and_masks].to_vec();
+    old[8..12].copy_from_slice(&1u32.to_le_bytes());
+    old.extend_from_slice(&bytes[HEADER + frames_and_masks + clean..bytes.len() - 4]);
+    let checksum = crc32(&old);
+    old.extend_from_slice(&checksum.to_le_bytes());
+    old
+}
+
+#[test]
+fn a_file_of_the_previous_format_is_reported_not_misread() {
+    let run = tempfile::tempdir().unwrap();
+    let spec = fixtures::spec(1, 3, 1_000);
+    drop(persisted(run.path(), &spec));
+    let victim = file_path(run.path(), "episode_000001_7.bin");
+    let current = fs::read(&victim).unwrap();
+    assert_eq!(crc32(&current[..current.len() - 4]).to_le_bytes(), current[current.len() - 4..], "the test's CRC is the file's");
+    let old = as_format_1(&current, &spec, 7);
+    fs::write(&victim, &old).unwrap();
+    let err = ReplayBuffer::load(spec.clone(), run.path()).unwrap_err();
+    assert!(matches!(err, ReplayError::UnsupportedFormat { version: 1, supported: 2, .. }), "{err}");
+    let message = err.to_string();
+    assert!(message.contains("episode_000001_7.bin") && message.contains("version 1") && message.contains("clean"), "{message}");
+
+    // A damaged file whose version field reads 1 is damage, skipped like any other.
+    let mut damaged = old;
+    let middle = damaged.len() / 2;
+    damaged[middle] ^= 0x01;
+    fs::write(&victim, &damaged).unwrap();
+    let (buffer, report) = ReplayBuffer::load(spec, run.path()).unwrap();
+    assert_eq!(report.skipped.len(), 1, "{report:?}");
+    assert!(report.skipped[0].reason.contains("checksum mismatch"), "{}", report.skipped[0].reason);
+    assert_eq!(buffer.num_episodes(), 2);
+}

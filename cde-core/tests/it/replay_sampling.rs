@@ -261,6 +261,10 @@ fn push_checks_its_inputs() {
     assert!(matches!(err, ReplayError::NonFinite { what: "action", index: 1, .. }), "{err}");
     let err = episode.push(&[0.0, 0.0], f32::INFINITY, false, good).unwrap_err();
     assert!(matches!(err, ReplayError::NonFinite { what: "reward", .. }), "{err}");
+    let err = episode.push(&[0.0, 0.0], 0.0, false, good.with_clean_counts(&[1, 2])).unwrap_err();
+    assert!(matches!(err, ReplayError::CleanCountLength { expected: 1, got: 2 }), "{err}");
+    let err = episode.push(&[0.0, 0.0], 0.0, false, good.with_clean_counts(&[145])).unwrap_err();
+    assert!(matches!(err, ReplayError::CleanCountTooLarge { concept: 0, count: 145, pixels: 144 }), "{err}");
     assert_eq!(episode.num_steps(), 0, "failed pushes append nothing");
 
     episode.push(&[0.0, 0.0], 1.0, true, good).unwrap();
@@ -277,6 +281,20 @@ fn push_checks_its_inputs() {
     foreign.push(&[0.0, 0.0], 0.0, false, FrameRecord::new(&rgb, &two_masks, [0.0; 3])).unwrap();
     assert!(matches!(buffer.finish_episode(foreign).unwrap_err(), ReplayError::SpecMismatch { .. }));
     assert!(matches!(buffer.sample(0, false, &mut ChaCha8Rng::seed_from_u64(0)), Err(ReplayError::EmptyBatch)));
+}
+
+#[test]
+fn without_clean_counts_the_given_masks_are_counted() {
+    let mut buffer = ReplayBuffer::new(fixtures::spec(2, 1, 100)).unwrap();
+    let rgb = frame(0, 0);
+    let masks = masks_of(&rgb, 2);
+    let mut episode = buffer.start_episode(FrameRecord::new(&rgb, &masks, [0.0; 3])).unwrap();
+    episode.push(&[0.0, 0.0], 0.0, false, FrameRecord::new(&rgb, &masks, [0.0; 3]).with_clean_counts(&[0, 7])).unwrap();
+    let stored = buffer.finish_episode(episode).unwrap();
+    let given: Vec<u32> = masks.iter().map(Mask::count).collect();
+    assert!(given.iter().all(|&count| count > 0), "the fixture's masks are not empty");
+    assert_eq!(stored.clean_counts(0), given);
+    assert_eq!(stored.clean_counts(1), [0, 7]);
 }
 
 #[test]
@@ -299,8 +317,8 @@ fn spec_validation_names_the_field() {
 #[test]
 fn memory_accounting_matches_the_per_step_size() {
     let spec = fixtures::spec(1, 3, 10_000);
-    // 12x12: 432 frame bytes, 12 rows x 2 bytes of mask, 4 * (3 + 2 + 2) floats.
-    assert_eq!(spec.bytes_per_step(), 432 + 24 + 28);
+    // 12x12: 432 frame bytes, 12 rows x 2 bytes of mask, a u32 clean count, 4 * (3 + 2 + 2) floats.
+    assert_eq!(spec.bytes_per_step(), 432 + 24 + 4 + 28);
     let mut buffer = ReplayBuffer::new(spec.clone()).unwrap();
     for episode in 0..4 {
         add_episode(&mut buffer, episode, 9, false);
@@ -309,7 +327,7 @@ fn memory_accounting_matches_the_per_step_size() {
     assert_eq!(data, 40 * spec.bytes_per_step());
     assert!(buffer.memory_bytes() >= data && buffer.memory_bytes() < data + 4 * 1024, "{}", buffer.memory_bytes());
     let paper = ReplaySpec { height: 84, width: 84, num_concepts: 1, action_dim: 4, ..spec };
-    assert_eq!(paper.bytes_per_step(), 21_168 + 924 + 36);
+    assert_eq!(paper.bytes_per_step(), 21_168 + 924 + 4 + 36);
 }
 
 /// Brute force: `sum_i gamma^i r[idx + i]`, discount `gamma^n`, or 0 when the window ends on
