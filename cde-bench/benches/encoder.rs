@@ -1,13 +1,17 @@
 //! The DrQ-v2 encoder (4 convs, 32 channels, 9x84x84 -> 39200) forward and forward + backward at
-//! batch 256 and 64: the part of every update that dominates its cost on the CPU. Compare with
+//! batch 256 and 64: the part of every update that dominates its cost on the CPU. The backward is
+//! timed twice: through Burn's autodiff (`forward_backward_autodiff`) and the hand-written one the
+//! agent uses (`forward_backward`, cde-agents `encoder_grad.rs`), so one run gives their ratio. Compare with
 //! the encoder share of `peers/drqv2_torch_update.py`'s `critic` breakdown on the same machine.
-//! `CDE_BENCH_DEVICE=wgpu` runs it on the GPU device instead of flex.
+//! `CDE_BENCH_DEVICE=wgpu` runs it on the GPU device instead of flex; `CDE_BENCH_CLOCK=cpu`
+//! measures CPU-seconds of the process instead of wall time.
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use cde_agents::burn::tensor::{Device, Tensor, TensorData};
 use cde_agents::{DeviceKind, Encoder, EncoderConfig, burn_device};
+use cde_bench::Clock;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn bench_device() -> (DeviceKind, Device) {
@@ -15,7 +19,7 @@ fn bench_device() -> (DeviceKind, Device) {
     (kind, burn_device(kind).expect("bench device"))
 }
 
-fn encoder(c: &mut Criterion) {
+fn encoder(c: &mut Criterion<Clock>) {
     let (choice, device) = bench_device();
     let device = device.autodiff();
     let encoder = Encoder::new(EncoderConfig { input_channels: 9, num_filters: 32 }, &device, 0);
@@ -31,10 +35,19 @@ fn encoder(c: &mut Criterion) {
                 black_box(h.sum().into_scalar::<f32>())
             })
         });
-        group.bench_function(format!("{choice}/forward_backward/{batch}x9x84x84"), |b| {
+        // Burn's autodiff through the convs (burn-flex's generic conv weight gradient).
+        group.bench_function(format!("{choice}/forward_backward_autodiff/{batch}x9x84x84"), |b| {
             b.iter(|| {
                 let h = encoder.forward(Tensor::from_inner(obs.clone()));
                 let grads = h.sum().backward();
+                black_box(grads)
+            })
+        });
+        // What the agent's update runs: the taped forward and the hand-written backward.
+        group.bench_function(format!("{choice}/forward_backward/{batch}x9x84x84"), |b| {
+            b.iter(|| {
+                let (h, tape) = encoder.forward_taped(obs.clone());
+                let grads = encoder.backward(tape, h.ones_like());
                 black_box(grads)
             })
         });
@@ -44,7 +57,7 @@ fn encoder(c: &mut Criterion) {
 
 /// Where the encoder's time goes: each distinct conv on its own, forward + backward (weight and
 /// input gradients) at batch 256, to locate flex's conv backward cost.
-fn conv_layers(c: &mut Criterion) {
+fn conv_layers(c: &mut Criterion<Clock>) {
     use cde_agents::burn::nn::PaddingConfig2d;
     use cde_agents::burn::nn::conv::Conv2dConfig;
     let (choice, device) = bench_device();
@@ -70,5 +83,9 @@ fn conv_layers(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, encoder, conv_layers);
+criterion_group! {
+    name = benches;
+    config = cde_bench::criterion();
+    targets = encoder, conv_layers
+}
 criterion_main!(benches);

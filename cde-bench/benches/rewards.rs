@@ -42,6 +42,7 @@ fn batch(rng: &mut ChaCha8Rng) -> Batch {
         reward: vec![0.0; BATCH],
         discount: vec![0.97; BATCH],
         ee_pos: vec![0.0; BATCH * 3],
+        ..Batch::default()
     }
 }
 

@@ -2,8 +2,9 @@
 //! decoder and the reconstruction reward) at the paper's sizes: 9x84x84 frames, repr 39200,
 //! hidden 1024, batch 256 and 64, action_dim 4. Compare updates per second with
 //! `peers/drqv2_torch_update.py --batch 256 64 --action-dim 4 --threads 2` run in the same
-//! session (the goal: >= 1.5x PyTorch's updates/s at batch 256). `CDE_BENCH_DEVICE=wgpu` runs
-//! the update on the GPU device.
+//! session (the goal: >= 1.5x PyTorch's updates/s at batch 256). On a shared machine compare
+//! CPU time: `CDE_BENCH_CLOCK=cpu` reports CPU-seconds of the process per update, the figure the
+//! script prints as `cpu_s_per_update`. `CDE_BENCH_DEVICE=wgpu` runs the update on the GPU device.
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -11,6 +12,7 @@ use std::time::Duration;
 use cde_agents::burn::tensor::Device;
 use cde_agents::{Agent, AgentConfig, DeviceKind, Method, burn_device};
 use cde_core::Batch;
+use cde_bench::Clock;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -38,10 +40,11 @@ fn batch(batch_size: usize, rng: &mut ChaCha8Rng) -> Batch {
         reward: (0..batch_size).map(|_| rng.random_range(0.0..3.0)).collect(),
         discount: vec![0.99f32.powi(3); batch_size],
         ee_pos: vec![0.0; batch_size * 3],
+        ..Batch::default()
     }
 }
 
-fn update(c: &mut Criterion) {
+fn update(c: &mut Criterion<Clock>) {
     let (choice, device) = bench_device();
     let sizes: Vec<usize> = std::env::var("CDE_BENCH_BATCHES")
         .map(|s| s.split(',').map(|b| b.trim().parse().expect("CDE_BENCH_BATCHES: comma-separated sizes")).collect())
@@ -66,5 +69,9 @@ fn update(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, update);
+criterion_group! {
+    name = benches;
+    config = cde_bench::criterion();
+    targets = update
+}
 criterion_main!(benches);

@@ -1,1 +1,116 @@
-//! cde-bench
+//! Criterion benchmarks of CDE-rs (`benches/`): replay sampling, rendering, env steps, the
+//! encoder, the intrinsic rewards and full agent updates. This library holds what the benchmarks
+//! share: the clock.
+//!
+//! The Python references in `shared/peers` report time per *CPU-second* of the process (all
+//! threads), because the project machines are shared and wall-clock time depends on whatever else
+//! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
+//! update) measure the same thing; the default is criterion's wall clock.
+
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use criterion::Criterion;
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+
+/// What a benchmark's samples measure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clock {
+    /// Elapsed real time (criterion's default).
+    Wall,
+    /// CPU time of the whole process, all threads (`CLOCK_PROCESS_CPUTIME_ID`).
+    ProcessCpu,
+}
+
+impl Clock {
+    /// `CDE_BENCH_CLOCK`: `wall` (default) or `cpu`.
+    ///
+    /// # Panics
+    /// On any other value, naming the valid ones.
+    pub fn from_env() -> Clock {
+        match std::env::var("CDE_BENCH_CLOCK").as_deref() {
+            Err(_) | Ok("wall") => Clock::Wall,
+            Ok("cpu") => Clock::ProcessCpu,
+            Ok(other) => panic!("CDE_BENCH_CLOCK is `wall` or `cpu`, not `{other}`"),
+        }
+    }
+
+    /// A reading of this clock (an offset from an arbitrary origin).
+    pub fn now(self) -> Duration {
+        match self {
+            Clock::Wall => {
+                static ORIGIN: OnceLock<Instant> = OnceLock::new();
+                ORIGIN.get_or_init(Instant::now).elapsed()
+            }
+            Clock::ProcessCpu => process_cpu_time(),
+        }
+    }
+}
+
+/// CPU time consumed by this process so far, all threads.
+pub fn process_cpu_time() -> Duration {
+    let mut time = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `time` is a valid, writable timespec; CLOCK_PROCESS_CPUTIME_ID exists on Linux and
+    // macOS. A failure leaves it zeroed, which the assertion reports.
+    let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut time) };
+    assert_eq!(status, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    Duration::new(time.tv_sec as u64, time.tv_nsec as u32)
+}
+
+impl Measurement for Clock {
+    type Intermediate = Duration;
+    type Value = Duration;
+
+    fn start(&self) -> Duration {
+        self.now()
+    }
+
+    fn end(&self, start: Duration) -> Duration {
+        self.now().saturating_sub(start)
+    }
+
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+
+    fn to_f64(&self, value: &Duration) -> f64 {
+        value.as_nanos() as f64
+    }
+
+    fn formatter(&self) -> &dyn ValueFormatter {
+        static WALL: WallTime = WallTime;
+        WALL.formatter()
+    }
+}
+
+/// Criterion with the clock `CDE_BENCH_CLOCK` names.
+pub fn criterion() -> Criterion<Clock> {
+    Criterion::default().with_measurement(Clock::from_env())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Busy work advances the CPU clock; sleeping advances only the wall clock.
+    #[test]
+    fn cpu_clock_counts_work_not_sleep() {
+        let start = Clock::ProcessCpu.now();
+        std::thread::sleep(Duration::from_millis(50));
+        let slept = Clock::ProcessCpu.now() - start;
+        assert!(slept < Duration::from_millis(25), "sleeping used {slept:?} of CPU");
+        let start = Clock::ProcessCpu.now();
+        let mut x = 0u64;
+        while Clock::ProcessCpu.now() - start < Duration::from_millis(20) {
+            x = x.wrapping_add(std::hint::black_box(1));
+        }
+        assert!(x > 0);
+        let wall = Clock::Wall.now();
+        std::thread::sleep(Duration::from_millis(10));
+        assert!(Clock::Wall.now() - wall >= Duration::from_millis(10));
+    }
+}
