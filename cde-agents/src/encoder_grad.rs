@@ -8,7 +8,8 @@
 //! batch-as-channels input. Its im2col has 9 columns, so the product is 32 skinny GEMMs of width 9:
 //! on the CPU the weight gradient cost 2.3-3.1x the forward pass (cde-bench `encoder_layers`).
 //! Written as `grad_W = sum_b cols(x_b) grad_out_b^T` with `cols` the 9 shifted taps of the input
-//! (im2col), it is one well-shaped batched GEMM, like PyTorch's CPU kernel.
+//! (im2col), it is well-shaped batched GEMMs, like PyTorch's CPU kernel; for the stride-1 convs
+//! each tap is even a contiguous slice of the flattened input, so no im2col matrix is built.
 //!
 //! The input gradient stays Burn's `conv_transpose2d` (burn-flex: GEMM plus col2im, fast), and
 //! the ReLU and bias gradients are elementwise. The rest of the update (trunks, heads, CDE's
@@ -21,7 +22,7 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
 use burn::tensor::module::conv_transpose2d;
-use burn::tensor::ops::ConvTransposeOptions;
+use burn::tensor::ops::{ConvTransposeOptions, PadMode};
 use burn::tensor::{Slice, Tensor};
 
 use crate::drqv2::Encoder;
@@ -88,11 +89,44 @@ impl Encoder {
 }
 
 /// `dL/dW` of a valid (unpadded, undilated, ungrouped) conv: `[C_out, C_in, kh, kw]` from its input
-/// `[B, C_in, H, W]` and the gradient at its (pre-activation) output `[B, C_out, H', W']`.
-///
-/// `cols[b, (c, i, j), p] = x[b, c, s*p_y + i, s*p_x + j]` (im2col, built from the kh*kw strided
-/// taps), then `sum_b cols_b grad_b^T`: a batched GEMM of `[C_in*kh*kw, H'W'] x [H'W', C_out]`.
+/// `[B, C_in, H, W]` and the gradient at its (pre-activation) output `[B, C_out, H', W']`:
+/// `dW[o, c, i, j] = sum_b sum_(y, x) g[b, o, y, x] * input[b, c, s*y + i, s*x + j]`.
 fn weight_gradient(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2], stride: [usize; 2]) -> Tensor<4> {
+    if stride == [1, 1] { weight_gradient_unit_stride(input, grad, kernel) } else { weight_gradient_im2col(input, grad, kernel, stride) }
+}
+
+/// Stride 1, without im2col. With the gradient padded to the input's width `W` and both maps
+/// flattened, output position `q = y*W + x` reads input position `q + i*W + j` for tap (i, j), so
+/// each tap's input is one *contiguous* range of the flattened input: `dW[.., i, j]` is one batched
+/// GEMM `[C_out, len] x [len, C_in]` on a plain slice (the padded columns hold zero gradient and
+/// contribute nothing). About 3x faster than building the im2col matrix on burn-flex.
+fn weight_gradient_unit_stride(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2]) -> Tensor<4> {
+    let [batch, c_in, height, width] = input.dims();
+    let [_, c_out, out_h, out_w] = grad.dims();
+    // The last row's padding is never read: every range ends at or before H*W.
+    let len = out_h * width - (width - out_w);
+    let grad = grad
+        .clone()
+        .pad([(0, 0), (0, 0), (0, 0), (0, width - out_w)], PadMode::Constant(0.0))
+        .reshape([batch, c_out, out_h * width])
+        .slice([Slice::full(), Slice::full(), Slice::from(0..len)]);
+    let input = input.clone().reshape([batch, c_in, height * width]);
+    let mut taps = Vec::with_capacity(kernel[0] * kernel[1]);
+    for i in 0..kernel[0] {
+        for j in 0..kernel[1] {
+            let offset = i * width + j;
+            let shifted = input.clone().slice([Slice::full(), Slice::full(), Slice::from(offset..offset + len)]);
+            // [B, C_out, len] x [B, len, C_in], summed over the batch.
+            taps.push(grad.clone().matmul(shifted.swap_dims(1, 2)).sum_dim(0).reshape([c_out, c_in, 1]));
+        }
+    }
+    Tensor::cat(taps, 2).reshape([c_out, c_in, kernel[0], kernel[1]])
+}
+
+/// Any stride: `cols[b, (c, i, j), p] = x[b, c, s*p_y + i, s*p_x + j]` (im2col, from the kh*kw
+/// strided taps), then `sum_b cols_b grad_b^T`, a batched GEMM of `[C_in*kh*kw, H'W'] x [H'W',
+/// C_out]`. Used for DrQ-v2's first conv (stride 2, 9 input channels, so the matrix is small).
+fn weight_gradient_im2col(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2], stride: [usize; 2]) -> Tensor<4> {
     let [batch, c_in, _, _] = input.dims();
     let [_, c_out, out_h, out_w] = grad.dims();
     let mut taps = Vec::with_capacity(kernel[0] * kernel[1]);
