@@ -6,6 +6,7 @@
 //! cargo xtask train --resume RUN_DIR     # continue a run from its last checkpoint and replay
 //! cargo xtask eval RUN_DIR/checkpoints/latest
 //! cargo xtask plot runs/*                # success curves (mean ± s.e. over seeds) + heatmaps
+//! cargo xtask plot runs/* --metric cde/recons_loss --smooth 5   # any logged metric, too
 //! cargo xtask sweep --tasks microwave,knob --methods cde,rgb --seeds 0,1,2 --workers 2
 //! cargo xtask report sweeps/NAME         # the paper's tables from a sweep
 //! ```
@@ -156,6 +157,15 @@ struct PlotArgs {
     /// Where to write the figures.
     #[arg(long, default_value = "figures")]
     out: PathBuf,
+    /// Also plot this logged metric against frames, one figure each: `train:COLUMN` (a bare
+    /// COLUMN means train.csv, e.g. `episode_reward`, `cde/recons_loss`,
+    /// `explore/intrinsic_reward`) or `eval:COLUMN` (e.g. `eval:episode_reward`).
+    #[arg(long = "metric", value_name = "LOG:COLUMN")]
+    metrics: Vec<String>,
+    /// Trailing mean over this many logged points per run before averaging seeds (train.csv has
+    /// one noisy row per episode).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    smooth: u64,
 }
 
 #[derive(Args, Debug)]
@@ -283,6 +293,13 @@ fn run_plot(args: PlotArgs) -> Result<()> {
     let curves = plot::success_curves(&args.runs)?;
     for file in plot::plot_success(&curves, &args.out.join("success_rate"))? {
         println!("wrote {}", file.display());
+    }
+    for spec in &args.metrics {
+        let metric = plot::Metric::parse(spec)?;
+        let curves = plot::curves(&args.runs, &metric, args.smooth as usize)?;
+        for file in plot::plot_curves(&curves, &metric, &args.out.join(metric.stem()))? {
+            println!("wrote {}", file.display());
+        }
     }
     for run in &args.runs {
         let key = plot::RunKey::of_run(run)?;

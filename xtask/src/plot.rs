@@ -1,5 +1,6 @@
-//! `xtask plot`: success-rate curves (mean ± standard error across seeds) and the paper's
-//! exploration heatmap (end-effector positions at 33 / 66 / 100 % of training).
+//! `xtask plot`: success-rate curves (mean ± standard error across seeds), the same for any
+//! logged metric (`--metric train:cde/recons_loss`), and the paper's exploration heatmap
+//! (end-effector positions at 33 / 66 / 100 % of training).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -54,21 +55,73 @@ pub fn mean_and_stderr(values: &[f64]) -> (f64, f64) {
     (mean, (variance / n).sqrt())
 }
 
-/// One averaged curve: `(frame, mean, stderr, seeds)` at each frame that some run evaluated.
+/// One averaged curve: `(frame, mean, stderr, seeds)` at each frame that some run logged.
 pub type Curve = Vec<(f64, f64, f64, usize)>;
 
-/// Reads `eval.csv` of every run and averages `success_rate` across the runs of each key.
-pub fn success_curves(run_dirs: &[PathBuf]) -> Result<BTreeMap<RunKey, Curve>> {
+/// What to plot against frames: a column of a run's `eval.csv` or `train.csv`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Metric {
+    /// `eval.csv` or `train.csv`.
+    pub file: &'static str,
+    /// The column, e.g. `success_rate`, `episode_reward`, `cde/recons_loss`.
+    pub column: String,
+}
+
+impl Metric {
+    /// The evaluation success rate, the paper's y axis.
+    pub fn success() -> Metric {
+        Metric { file: "eval.csv", column: "success_rate".to_owned() }
+    }
+
+    /// `eval:COLUMN` or `train:COLUMN`; a bare `COLUMN` means `train:COLUMN`, since every
+    /// training metric is logged there (eval.csv has only the episode statistics).
+    pub fn parse(spec: &str) -> Result<Metric> {
+        let (file, column) = match spec.split_once(':') {
+            Some(("eval", column)) => ("eval.csv", column),
+            Some(("train", column)) => ("train.csv", column),
+            Some((other, _)) => bail!("unknown log `{other}` in metric `{spec}`: write eval:COLUMN or train:COLUMN"),
+            None => ("train.csv", spec),
+        };
+        if column.is_empty() {
+            bail!("metric `{spec}` names no column: write eval:COLUMN or train:COLUMN, e.g. train:episode_reward");
+        }
+        Ok(Metric { file, column: column.to_owned() })
+    }
+
+    /// A file name for the figure: `success_rate`, `train_cde_recons_loss`.
+    pub fn stem(&self) -> String {
+        if *self == Metric::success() {
+            return self.column.clone();
+        }
+        let log = self.file.trim_end_matches(".csv");
+        let column: String = self.column.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+        format!("{log}_{column}")
+    }
+
+    fn is_rate(&self) -> bool {
+        self.column.ends_with("success_rate") || self.column == "episode_success"
+    }
+}
+
+/// Reads `metric` from every run and averages it across the runs of each key, after a trailing
+/// mean over `smooth` logged points per run (1 = raw). Empty cells (a metric not logged yet, such
+/// as the losses before the first update) are skipped.
+pub fn curves(run_dirs: &[PathBuf], metric: &Metric, smooth: usize) -> Result<BTreeMap<RunKey, Curve>> {
     let mut by_key: BTreeMap<RunKey, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
     for run in run_dirs {
         let key = RunKey::of_run(run)?;
-        let path = run.join("eval.csv");
+        let path = run.join(metric.file);
         let (header, rows) = csvlog::read(&path)?;
         let frames = csvlog::column(&header, &rows, "frame").with_context(|| format!("{} has no frame column", path.display()))?;
-        let success = csvlog::column(&header, &rows, "success_rate").with_context(|| format!("{} has no success_rate column", path.display()))?;
+        let values = csvlog::column(&header, &rows, &metric.column).with_context(|| {
+            format!("{} has no `{}` column; it has: {}", path.display(), metric.column, header.join(", "))
+        })?;
+        let logged: Vec<(f64, f64)> = frames.into_iter().zip(values).filter(|(_, v)| v.is_finite()).collect();
         let points = by_key.entry(key).or_default();
-        for (frame, rate) in frames.into_iter().zip(success) {
-            points.entry(frame as u64).or_default().push(rate);
+        for (index, (frame, _)) in logged.iter().enumerate() {
+            let window = &logged[(index + 1).saturating_sub(smooth.max(1))..=index];
+            let mean = window.iter().map(|(_, v)| v).sum::<f64>() / window.len() as f64;
+            points.entry(*frame as u64).or_default().push(mean);
         }
     }
     Ok(by_key
@@ -76,9 +129,9 @@ pub fn success_curves(run_dirs: &[PathBuf]) -> Result<BTreeMap<RunKey, Curve>> {
         .map(|(key, points)| {
             let curve = points
                 .into_iter()
-                .map(|(frame, rates)| {
-                    let (mean, stderr) = mean_and_stderr(&rates);
-                    (frame as f64, mean, stderr, rates.len())
+                .map(|(frame, values)| {
+                    let (mean, stderr) = mean_and_stderr(&values);
+                    (frame as f64, mean, stderr, values.len())
                 })
                 .collect();
             (key, curve)
@@ -86,8 +139,19 @@ pub fn success_curves(run_dirs: &[PathBuf]) -> Result<BTreeMap<RunKey, Curve>> {
         .collect())
 }
 
-/// Draws one panel per task, one line with a ±stderr band per method, into PNG and SVG files.
+/// Reads `eval.csv` of every run and averages `success_rate` across the runs of each key.
+pub fn success_curves(run_dirs: &[PathBuf]) -> Result<BTreeMap<RunKey, Curve>> {
+    curves(run_dirs, &Metric::success(), 1)
+}
+
+/// The success-rate figure: [`plot_curves`] of [`Metric::success`].
 pub fn plot_success(curves: &BTreeMap<RunKey, Curve>, out_stem: &Path) -> Result<Vec<PathBuf>> {
+    plot_curves(curves, &Metric::success(), out_stem)
+}
+
+/// Draws one panel per task, one line with a ±stderr band per method, into PNG and SVG files.
+/// Rates are drawn on [0, 1]; other metrics on the range of their bands.
+pub fn plot_curves(curves: &BTreeMap<RunKey, Curve>, metric: &Metric, out_stem: &Path) -> Result<Vec<PathBuf>> {
     if curves.is_empty() {
         bail!("no runs to plot");
     }
@@ -99,17 +163,39 @@ pub fn plot_success(curves: &BTreeMap<RunKey, Curve>, out_stem: &Path) -> Result
         t
     };
     let size = (480 * tasks.len() as u32, 380);
-    draw_success(BitMapBackend::new(&png, size).into_drawing_area(), curves, &tasks)?;
-    draw_success(SVGBackend::new(&svg, size).into_drawing_area(), curves, &tasks)?;
+    draw_curves(BitMapBackend::new(&png, size).into_drawing_area(), curves, metric, &tasks)?;
+    draw_curves(SVGBackend::new(&svg, size).into_drawing_area(), curves, metric, &tasks)?;
     Ok(vec![png, svg])
 }
 
-fn draw_success<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, curves: &BTreeMap<RunKey, Curve>, tasks: &[String]) -> Result<()>
+fn y_range(curves: &BTreeMap<RunKey, Curve>, metric: &Metric) -> (f64, f64) {
+    if metric.is_rate() {
+        return (0.0, 1.0);
+    }
+    let (lo, hi) = curves
+        .values()
+        .flatten()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1 - p.2), hi.max(p.1 + p.2)));
+    if !(lo.is_finite() && hi.is_finite()) || lo > hi {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+fn draw_curves<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    curves: &BTreeMap<RunKey, Curve>,
+    metric: &Metric,
+    tasks: &[String],
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing: {e}");
     root.fill(&WHITE).map_err(err)?;
+    let (y_lo, y_hi) = y_range(curves, metric);
+    let y_desc = if *metric == Metric::success() { "success rate".to_owned() } else { metric.column.replace('_', " ") };
     let panels = root.split_evenly((1, tasks.len()));
     for (panel, task) in panels.iter().zip(tasks) {
         let max_frame = curves.iter().filter(|(k, _)| &k.task == task).flat_map(|(_, c)| c.iter().map(|p| p.0)).fold(1.0, f64::max);
@@ -117,16 +203,16 @@ where
             .caption(task, ("sans-serif", 22))
             .margin(10)
             .x_label_area_size(35)
-            .y_label_area_size(45)
-            .build_cartesian_2d(0.0..max_frame, 0.0..1.0)
+            .y_label_area_size(55)
+            .build_cartesian_2d(0.0..max_frame, y_lo..y_hi)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("frames").y_desc("success rate").draw().map_err(err)?;
+        chart.configure_mesh().x_desc("frames").y_desc(y_desc.as_str()).draw().map_err(err)?;
         for (index, (key, curve)) in curves.iter().filter(|(k, _)| &k.task == task).enumerate() {
             let color = Palette99::pick(index).to_rgba();
             let band: Vec<(f64, f64)> = curve
                 .iter()
-                .map(|p| (p.0, (p.1 + p.2).min(1.0)))
-                .chain(curve.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))))
+                .map(|p| (p.0, (p.1 + p.2).min(y_hi)))
+                .chain(curve.iter().rev().map(|p| (p.0, (p.1 - p.2).max(y_lo))))
                 .collect();
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled()))).map_err(err)?;
             chart
@@ -242,6 +328,28 @@ mod tests {
         for file in files {
             assert!(std::fs::metadata(&file).unwrap().len() > 1000, "{} is nearly empty", file.display());
         }
+    }
+
+    #[test]
+    fn train_metrics_are_smoothed_averaged_and_drawn_on_their_range() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = fake_run(dir.path(), 0, &[0.0]);
+        // Rows before the first update have no loss yet (empty cells).
+        std::fs::write(run.join("train.csv"), "frame,episode_reward,cde/recons_loss\n100,1,\n200,3,0.8\n300,5,0.4\n").unwrap();
+        let metric = Metric::parse("cde/recons_loss").unwrap();
+        assert_eq!((metric.file, metric.stem().as_str()), ("train.csv", "train_cde_recons_loss"));
+        let curve = curves(std::slice::from_ref(&run), &metric, 1).unwrap().into_values().next().unwrap();
+        assert_eq!(curve.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>(), vec![(200.0, 0.8), (300.0, 0.4)]);
+        let reward = Metric::parse("train:episode_reward").unwrap();
+        let smoothed = curves(std::slice::from_ref(&run), &reward, 2).unwrap().into_values().next().unwrap();
+        assert_eq!(smoothed.iter().map(|p| p.1).collect::<Vec<_>>(), vec![1.0, 2.0, 4.0]);
+        let all = curves(std::slice::from_ref(&run), &reward, 1).unwrap();
+        let (lo, hi) = y_range(&all, &reward);
+        assert!((lo - 0.8).abs() < 1e-9 && (hi - 5.2).abs() < 1e-9, "{lo}..{hi}");
+        assert!(plot_curves(&all, &reward, &dir.path().join("reward")).unwrap().iter().all(|f| f.exists()));
+        let missing = curves(std::slice::from_ref(&run), &Metric::parse("train:nope").unwrap(), 1).unwrap_err();
+        assert!(format!("{missing:#}").contains("has no `nope` column; it has: frame, episode_reward"), "{missing:#}");
+        assert!(Metric::parse("test:x").is_err() && Metric::parse("eval:").is_err());
     }
 
     #[test]
