@@ -1,5 +1,5 @@
-//! Mask sources through the public API: the noise protocol's statistics, the VLM-like presets
-//! against the paper's IoU table (on synthetic episodes, see below), and the external sidecar
+//! Mask sources through the public API: the noise protocol's statistics, the VLM-like presets'
+//! error model (their calibration is checked on env rollouts in cde-envs), and the external sidecar
 //! protocol with tiny Python sidecars written by the tests (round trip, crash recovery, garbage,
 //! hangs).
 
@@ -78,33 +78,31 @@ fn iid_noise_saturates_a_gate_that_counts_the_noisy_mask() {
 
 // --- VLM-like presets -------------------------------------------------------------------------
 
-/// How close a preset's mean IoU must come to the paper's value (the tolerance).
-const PAPER_IOU_TOLERANCE: f64 = 0.05;
-/// Held-out episodes: a seed other than `VlmPreset::CALIBRATION_SEED`, for episodes and source.
-const HELD_OUT_SEED: u64 = 9001;
+/// Synthetic episodes for the presets' error model: a seed other than `VlmPreset::CALIBRATION_SEED`.
+const SYNTHETIC_SEED: u64 = 9001;
 
-/// NOTE: until the envs' recorded rollouts are wired in, this runs on synthetic episodes
-/// (`SyntheticScene::for_task`), the data the presets were calibrated on, with another seed. Re-run
-/// `examples/vlm_calibration.rs` on env rollouts and point this test at them when they exist.
+/// The presets are fitted on env rollouts and checked against the paper's IoU there (cde-envs'
+/// `vlm_presets` test); synthetic scenes give other IoUs at the same severity. Here only what holds
+/// on any episodes: each preset is valid and labelled with the paper's value, severity 0 is ground
+/// truth, and a harsher severity of its profile never gives a clearly higher IoU.
 #[test]
-fn presets_match_the_papers_iou_on_held_out_synthetic_episodes() {
-    let mut measured = Vec::new();
+fn every_preset_degrades_ground_truth_more_with_severity() {
     for task in TaskSpec::all() {
         let preset = VlmPreset::for_task(task.id).unwrap();
-        let episodes = SyntheticEpisodes::new(
-            SyntheticScene::for_task(task.id).unwrap(),
-            VlmPreset::CALIBRATION_EPISODES,
-            VlmPreset::CALIBRATION_FRAMES,
-            HELD_OUT_SEED,
-        );
-        let report = iou_report(&mut VlmLike::from_preset(&preset, HELD_OUT_SEED), episodes).unwrap();
-        measured.push((task.id, preset.paper_iou, report.mean_iou_visible()));
-    }
-    for (task, paper, ours) in &measured {
-        assert!(
-            (ours - paper).abs() <= PAPER_IOU_TOLERANCE,
-            "{task}: ours {ours:.3}, paper {paper:.3}; all: {measured:?}"
-        );
+        assert!(preset.severity > 0.0 && preset.severity <= 1.0, "{preset:?}");
+        assert_eq!(Some(preset.paper_iou), cde_core::paper_vlm_iou(task.id));
+        let scene = SyntheticScene::for_task(task.id).unwrap();
+        let episodes: Vec<_> = SyntheticEpisodes::new(scene, 60, 12, SYNTHETIC_SEED).collect();
+        let ious: Vec<f64> = [0.0, 0.5 * preset.severity, preset.severity, 1.0]
+            .iter()
+            .map(|&severity| {
+                let mut source = VlmLike::new(task.id, preset.profile, severity, SYNTHETIC_SEED).unwrap();
+                iou_report(&mut source, &episodes).unwrap().mean_iou_visible()
+            })
+            .collect();
+        assert!(ious[0] > 0.999, "{}: severity 0 is ground truth: {ious:?}", task.id);
+        assert!(ious.windows(2).all(|w| w[1] <= w[0] + 0.02), "{}: {ious:?}", task.id);
+        assert!(ious[3] < ious[0] - 0.05, "{}: severity 1 degrades the masks: {ious:?}", task.id);
     }
 }
 

@@ -2,48 +2,28 @@
 //! actions, so the object is approached as a trained policy would) and random-action episodes (so
 //! out-of-view frames are represented), renders the wrist camera, and measures the source's masks
 //! against the renderer's ground truth, printed beside the paper's VLM IoU table.
+//!
+//! `xtask iou --calibrate` fits the VLM-like presets' severities to the paper's table on such
+//! rollouts (the protocol of `VlmPreset`'s calibration constants) and prints them for
+//! `VlmPreset::for_task`.
+
+use std::fmt::Write as _;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
 
 use anyhow::{Context, Result};
-use cde_core::{Action, Env, LabelledFrame, RecordedEpisode, TaskSpec};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
-/// Records `episodes` scripted and `episodes` random rollouts of `task`, `steps` steps each.
-pub fn record_rollouts(task: &TaskSpec, episodes: u32, steps: u32, seed: u64) -> Result<Vec<RecordedEpisode>> {
-    let renderer = crate::train::renderer(84)?;
-    let mut env = cde_envs::make_env(task.id, &cde_envs::EnvConfig::default(), Some(renderer))?;
-    let mut policy = cde_envs::scripted_policy(task.id)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut recorded = Vec::new();
-    for index in 0..2 * episodes {
-        let scripted = index < episodes;
-        let episode_seed = seed.wrapping_mul(7919).wrapping_add(u64::from(index));
-        let obs = env.reset(episode_seed)?;
-        policy.reset();
-        let mut frames = vec![LabelledFrame::from(&obs)];
-        for _ in 0..steps {
-            let action = if scripted {
-                policy.act(&env.privileged())?
-            } else {
-                Action::new((0..task.action_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect())
-            };
-            let step = env.step(&action)?;
-            frames.push(LabelledFrame::from(&step.obs));
-            if step.done() {
-                break;
-            }
-        }
-        recorded.push(RecordedEpisode { seed: episode_seed, frames });
-    }
-    Ok(recorded)
-}
+use cde_core::{TaskSpec, VlmCalibration, VlmPreset, calibrate_vlm_severity};
+use cde_render::Renderer;
 
 /// Measures the mask source `spec` on every task in `tasks` and prints the table.
 pub fn run(tasks: &[String], spec: &str, episodes: u32, steps: u32, seed: u64) -> Result<String> {
+    let renderer = crate::train::renderer(84)?;
     let mut reports = Vec::new();
     for id in tasks {
         let task = TaskSpec::get(id)?;
-        let rollouts = record_rollouts(task, episodes, steps, seed).with_context(|| format!("recording {id} rollouts"))?;
+        let rollouts = cde_envs::record_rollouts_with(renderer.clone(), task.id, episodes, steps, seed)
+            .with_context(|| format!("recording {id} rollouts"))?;
         let mut source = cde_core::mask_source_from_spec(spec, task, seed)?;
         let report = cde_core::iou_report(source.as_mut(), &rollouts)?;
         println!("{id}: {} episodes, mean IoU over visible frames {:.3} ({})", report.episodes, report.mean_iou_visible(), report.source);
@@ -51,4 +31,83 @@ pub fn run(tasks: &[String], spec: &str, episodes: u32, steps: u32, seed: u64) -
     }
     let table: Vec<(&str, &cde_core::IouReport)> = reports.iter().map(|(id, report)| (*id, report)).collect();
     Ok(cde_core::format_iou_table(&table))
+}
+
+/// Fits each task's VLM-like severity to the paper's IoU on `episodes` scripted and as many
+/// random-action rollouts of `steps` steps from rollout seed `seed`, each replayed `draws` times,
+/// and returns the table of fitted severities (tasks run on one thread each, as many at once as
+/// there are cores).
+pub fn calibrate(tasks: &[String], episodes: u32, steps: u32, seed: u64, draws: u32) -> Result<String> {
+    let presets = tasks.iter().map(|id| VlmPreset::for_task(id)).collect::<cde_core::Result<Vec<_>>>()?;
+    let renderer = crate::train::renderer(84)?;
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, presets.len().max(1));
+    let next = AtomicUsize::new(0);
+    let mut results: Vec<(usize, Result<(VlmCalibration, f64)>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let index = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(preset) = presets.get(index) else { return done };
+                        done.push((index, fit_preset(renderer.clone(), preset, episodes, steps, seed, draws)));
+                    }
+                })
+            })
+            .collect();
+        workers.into_iter().flat_map(|worker| worker.join().expect("a calibration thread panicked")).collect()
+    });
+    results.sort_by_key(|(index, _)| *index);
+    let mut fits = Vec::new();
+    for ((_, result), preset) in results.into_iter().zip(&presets) {
+        fits.push((preset, result?));
+    }
+    let mut out = format!(
+        "VLM-like severities fitted on {episodes} scripted + {episodes} random-action env rollouts of {steps} steps per \
+         task (rollout seed {seed}, {draws} error draws per episode, tolerance {}); paste the severities into \
+         VlmPreset::for_task\n{:<10} {:>9} {:>9} {:>7} {:>15} {:>9}\n",
+        VlmPreset::CALIBRATION_TOLERANCE,
+        "task",
+        "severity",
+        "IoU",
+        "paper",
+        "reachable",
+        "shipped",
+    );
+    for (preset, (fit, seconds)) in fits {
+        let _ = writeln!(
+            out,
+            "{:<10} {:>9.4} {:>9.3} {:>7.3} {:>7.3}..{:<7.3} {:>9.4}   ({} passes, {seconds:.0} s)",
+            preset.task,
+            fit.severity,
+            fit.mean_iou,
+            preset.paper_iou,
+            fit.range.1,
+            fit.range.0,
+            preset.severity,
+            fit.evaluations,
+        );
+    }
+    Ok(out)
+}
+
+/// Records one task's calibration rollouts and fits its preset's severity; also returns seconds.
+fn fit_preset(
+    renderer: Arc<Renderer>,
+    preset: &VlmPreset,
+    episodes: u32,
+    steps: u32,
+    seed: u64,
+    draws: u32,
+) -> Result<(VlmCalibration, f64)> {
+    let started = Instant::now();
+    let rollouts = cde_envs::record_rollouts_with(renderer, preset.task, episodes, steps, seed)
+        .with_context(|| format!("recording {} rollouts", preset.task))?;
+    tracing::info!(task = preset.task, episodes = rollouts.len(), seconds = started.elapsed().as_secs_f64(), "rollouts recorded");
+    let fit = calibrate_vlm_severity(&preset.profile, preset.paper_iou, VlmPreset::CALIBRATION_TOLERANCE, seed, || {
+        VlmPreset::redrawn(&rollouts, draws)
+    })
+    .with_context(|| format!("calibrating the {} preset", preset.task))?;
+    tracing::info!(task = preset.task, severity = fit.severity, iou = fit.mean_iou, "fitted");
+    Ok((fit, started.elapsed().as_secs_f64()))
 }

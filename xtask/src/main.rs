@@ -43,7 +43,8 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a checkpoint in deployment mode (CDE acts without any mask source).
     Eval(EvalArgs),
-    /// Measure a mask source against ground truth on scripted and random rollouts (the paper's IoU table).
+    /// Measure a mask source against ground truth on scripted and random rollouts (the paper's IoU table),
+    /// or fit the VLM-like presets to that table (--calibrate).
     Iou(IouArgs),
     /// Plot success-rate curves (mean ± standard error across seeds) and exploration heatmaps.
     Plot(PlotArgs),
@@ -136,17 +137,27 @@ struct IouArgs {
     #[arg(long, value_delimiter = ',', default_value = "microwave,knob,switch,cabinet,lift")]
     task: Vec<String>,
     /// The mask source to measure: vlm, vlm:TASK, noise:Q, external:CMD, gt.
-    #[arg(long, default_value = "vlm")]
+    #[arg(long, default_value = "vlm", conflicts_with = "calibrate")]
     masks: String,
-    /// Scripted episodes per task (as many random ones are added).
-    #[arg(long, default_value_t = 5)]
-    episodes: u32,
-    /// Steps per episode.
-    #[arg(long, default_value_t = 120)]
-    steps: u32,
-    /// Seed of the rollouts and of the mask source.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    /// Fit the VLM-like presets' severities to the paper's IoU table instead and print them for
+    /// `VlmPreset::for_task`; --episodes, --steps and --seed then default to `VlmPreset`'s
+    /// calibration constants.
+    #[arg(long)]
+    calibrate: bool,
+    /// Scripted episodes per task, as many random ones are added [default: 5; with --calibrate
+    /// VlmPreset::CALIBRATION_EPISODES].
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// Steps per episode [default: 120; with --calibrate VlmPreset::CALIBRATION_STEPS].
+    #[arg(long)]
+    steps: Option<u32>,
+    /// Seed of the rollouts and of the mask source [default: 0; with --calibrate
+    /// VlmPreset::CALIBRATION_SEED].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// With --calibrate: error draws per recorded episode [default: VlmPreset::CALIBRATION_DRAWS].
+    #[arg(long, requires = "calibrate")]
+    draws: Option<u32>,
 }
 
 #[derive(Args, Debug)]
@@ -241,7 +252,20 @@ fn run() -> Result<()> {
         Command::Train(args) => run_train(args),
         Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
         Command::Iou(args) => {
-            println!("{}", iou::run(&args.task, &args.masks, args.episodes, args.steps, args.seed)?);
+            if args.calibrate {
+                use cde_core::VlmPreset;
+                let table = iou::calibrate(
+                    &args.task,
+                    args.episodes.unwrap_or(VlmPreset::CALIBRATION_EPISODES),
+                    args.steps.unwrap_or(VlmPreset::CALIBRATION_STEPS),
+                    args.seed.unwrap_or(VlmPreset::CALIBRATION_SEED),
+                    args.draws.unwrap_or(VlmPreset::CALIBRATION_DRAWS),
+                )?;
+                println!("{table}");
+            } else {
+                let (episodes, steps, seed) = (args.episodes.unwrap_or(5), args.steps.unwrap_or(120), args.seed.unwrap_or(0));
+                println!("{}", iou::run(&args.task, &args.masks, episodes, steps, seed)?);
+            }
             Ok(())
         }
         Command::Plot(args) => run_plot(args),

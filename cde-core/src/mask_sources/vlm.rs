@@ -31,16 +31,28 @@
 //! see the same random numbers and the IoU falls with severity (up to the steps that rounding the
 //! boundary radius makes), which is what the bisection needs.
 //!
-//! # Calibration (read this before trusting a preset)
+//! # Calibration
 //!
-//! The presets in [`VlmPreset::for_task`] were calibrated on **synthetic episodes**
-//! ([`SyntheticScene::for_task`](super::SyntheticScene::for_task), 400 episodes of 12 frames,
-//! seed [`VlmPreset::CALIBRATION_SEED`]), because the envs' rollouts were not available when they
-//! were fitted; `examples/vlm_calibration.rs` re-runs the fit and prints the constants. On real
-//! rollouts the same profile gives another IoU: re-run [`calibrate_vlm_severity`] on recorded
-//! env episodes (scripted policies plus random actions) and replace the severities. The paper's
-//! IoU table was measured with Grounded-SAM2 run on each image separately; its training masks used
-//! first-frame segmentation plus tracking, which is what this model imitates.
+//! The severities in [`VlmPreset::for_task`] are fitted on **recorded rollouts of the real envs**:
+//! `cde_envs::record_rollouts` in the default env config with the wgpu renderer (84 x 84 wrist
+//! camera), per task [`VlmPreset::CALIBRATION_EPISODES`] episodes of the scripted solver and as
+//! many of uniform random actions, each a whole episode ([`VlmPreset::CALIBRATION_STEPS`] steps,
+//! the kitchen's episode length; Lift's episodes end at 250), from rollout seed
+//! [`VlmPreset::CALIBRATION_SEED`], which also seeds the source. A source draws its detection
+//! outcome once per episode, so one pass over a few dozen episodes would be mostly noise: each
+//! recorded episode is replayed [`VlmPreset::CALIBRATION_DRAWS`] times with fresh error draws
+//! ([`VlmPreset::redrawn`]). The fit matches the paper's mean IoU over frames with the object in
+//! view to within [`VlmPreset::CALIBRATION_TOLERANCE`].
+//!
+//! `cargo xtask iou --calibrate` re-runs the fit and prints the severities to paste into
+//! [`VlmPreset::for_task`]; cde-envs' integration test `vlm_presets` checks every preset against
+//! the paper's value (within 0.05) on rollouts from other seeds. Re-run the fit after any change to
+//! the scenes, the camera, the renderer or the scripted policies: the IoU a profile reaches depends
+//! on how large and how well separated the objects are in the frames. (The synthetic episodes of
+//! [`SyntheticScene`](super::SyntheticScene), on which earlier severities were fitted, give other
+//! IoUs at the same severity; they remain for tests of the error model.) The paper's IoU table was
+//! measured with Grounded-SAM2 run on each image separately; its training masks used first-frame
+//! segmentation plus tracking, which is what this model imitates.
 
 use std::borrow::Borrow;
 use std::collections::VecDeque;
@@ -126,12 +138,30 @@ pub struct VlmPreset {
 }
 
 impl VlmPreset {
-    /// The seed of the synthetic episodes and of the source the presets were calibrated with.
+    /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`), also the
+    /// source's seed.
     pub const CALIBRATION_SEED: u64 = 2024;
-    /// Episodes in the calibration set.
-    pub const CALIBRATION_EPISODES: usize = 400;
-    /// Frames per calibration episode.
-    pub const CALIBRATION_FRAMES: usize = 12;
+    /// Scripted episodes per task in the calibration set; as many random-action episodes are added.
+    pub const CALIBRATION_EPISODES: u32 = 32;
+    /// Steps per calibration episode: a whole kitchen episode (Lift's end at 250).
+    pub const CALIBRATION_STEPS: u32 = 280;
+    /// Error draws per recorded episode ([`VlmPreset::redrawn`]).
+    pub const CALIBRATION_DRAWS: u32 = 48;
+    /// How close the fitted mean IoU comes to the paper's on the calibration set.
+    pub const CALIBRATION_TOLERANCE: f64 = 0.002;
+
+    /// Each of `episodes` `draws` times in a row, the copies' seeds mixed from the episode's seed
+    /// and the draw number: a [`VlmLike`] source draws new errors for each copy (another detection
+    /// outcome, boundary radius, drift and track loss), so the frames of a few recorded episodes
+    /// measure the source's mean IoU over many error draws. Copies are made one at a time.
+    pub fn redrawn(episodes: &[RecordedEpisode], draws: u32) -> impl Iterator<Item = RecordedEpisode> + '_ {
+        episodes.iter().flat_map(move |episode| {
+            (0..draws).map(move |draw| RecordedEpisode {
+                seed: mix_seed(episode.seed, u64::from(draw)),
+                frames: episode.frames.clone(),
+            })
+        })
+    }
 
     /// The preset of task `task_id`.
     ///
@@ -141,40 +171,57 @@ impl VlmPreset {
     /// errors are partly boundary errors; Lift's cube is found well, with loose or tight edges.
     pub fn for_task(task_id: &str) -> Result<VlmPreset> {
         let task = TaskSpec::get(task_id)?;
+        // Tracking rates for whole episodes (280 steps): at severity 1 the track drifts by about
+        // 3 px over an episode and is lost before its end in about half the episodes.
         let base = VlmErrorProfile {
             miss: 0.0,
             wrong_object: 0.0,
             oversegment: 0.0,
             boundary_px: 2.0,
-            drift_px_per_frame: 0.3,
-            track_loss_per_frame: 0.01,
+            drift_px_per_frame: 0.2,
+            track_loss_per_frame: 0.003,
             colour_tolerance: 30,
             region_max_area_ratio: 4.0,
         };
-        // Severities: fitted by `examples/vlm_calibration.rs` on synthetic episodes (module docs).
+        // Severities: fitted by `cargo xtask iou --calibrate` on env rollouts (module docs).
         let (profile, severity) = match task.id {
             "microwave" => (
                 VlmErrorProfile { miss: 0.2, wrong_object: 0.1, oversegment: 0.7, region_max_area_ratio: 30.0, ..base },
-                0.6299,
+                0.7891,
             ),
-            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 0.9844),
+            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 1.0),
+            // Wide boundary errors: the fitted severity is low, and the base's 2 px bound would
+            // scale to under half a pixel there and round every boundary error to zero. On the
+            // env's switch (about 19 x 19 pixels) a one-pixel error costs a quarter of the IoU.
             "switch" => (
                 VlmErrorProfile {
                     miss: 0.25,
                     wrong_object: 0.15,
                     oversegment: 0.3,
+                    boundary_px: 4.0,
                     region_max_area_ratio: 6.0,
                     ..base
                 },
-                0.3262,
+                0.2383,
             ),
             "cabinet" => (
-                VlmErrorProfile { miss: 0.1, wrong_object: 0.3, oversegment: 0.6, region_max_area_ratio: 20.0, ..base },
-                0.7930,
+                VlmErrorProfile { miss: 0.15, wrong_object: 0.3, oversegment: 0.55, region_max_area_ratio: 20.0, ..base },
+                0.9531,
             ),
+            // Boundary errors dominate: a one-pixel error costs the cube a quarter of its IoU, so
+            // the paper's 0.910 leaves room for little else; detection errors, drift and track
+            // loss are rare.
             _ => (
-                VlmErrorProfile { miss: 0.1, wrong_object: 0.05, oversegment: 0.05, drift_px_per_frame: 0.5, ..base },
-                0.25,
+                VlmErrorProfile {
+                    miss: 0.02,
+                    wrong_object: 0.01,
+                    oversegment: 0.01,
+                    boundary_px: 1.5,
+                    drift_px_per_frame: 0.02,
+                    track_loss_per_frame: 0.0002,
+                    ..base
+                },
+                0.4375,
             ),
         };
         let paper_iou = paper_vlm_iou(task.id).expect("every registered task is in the paper's IoU table");

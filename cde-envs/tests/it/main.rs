@@ -7,3 +7,4 @@ mod control;
 mod determinism;
 mod solves;
 mod visibility;
+mod vlm_presets;

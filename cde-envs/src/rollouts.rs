@@ -1,0 +1,82 @@
+//! Recorded rollouts for mask analysis: wrist-camera frames with their ground-truth concept masks,
+//! from each task's scripted solver and from random actions.
+//!
+//! The scripted episodes use the noise-free reference policy, so the task object is approached as
+//! a trained policy would approach it; the random-action episodes wander, so frames with the object
+//! partly or wholly out of view are represented too. `cde_core::iou_report` measures a mask source
+//! on them (`cargo xtask iou`), and `cde_core::calibrate_vlm_severity` fits the VLM-like presets to
+//! them (`cargo xtask iou --calibrate`).
+
+use std::sync::Arc;
+
+use cde_core::{Action, Env, LabelledFrame, RecordedEpisode, TaskSpec};
+use cde_render::{Renderer, RendererBuilder};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::EnvConfig;
+use crate::env::make_env;
+use crate::error::Error;
+
+/// Records `episodes` scripted and then `episodes` random-action rollouts of task `task_id`, up
+/// to `steps` steps each (an episode that ends sooner stops there), in the default [`EnvConfig`]
+/// with a renderer of its camera size built for the call (lavapipe when there is no GPU).
+///
+/// Each episode holds the reset frame and one frame per step, and carries its env reset seed,
+/// `seed * 7919 + index` (index 0.. over scripted then random episodes), which
+/// [`cde_core::iou_report`] hands to the mask source's `reset`. The random actions are uniform
+/// in `[-1, 1]` per component, drawn from one generator seeded with `seed`. The same arguments
+/// give the same episodes.
+///
+/// Use [`record_rollouts_with`] to share one renderer between several calls.
+///
+/// # Errors
+///
+/// An unknown task id, no graphics adapter, or a failure inside the env or renderer.
+pub fn record_rollouts(task_id: &str, episodes: u32, steps: u32, seed: u64) -> cde_core::Result<Vec<RecordedEpisode>> {
+    let camera = EnvConfig::default().camera;
+    let renderer = RendererBuilder::new().size(camera.width, camera.height).build().map_err(Error::from)?;
+    record_rollouts_with(Arc::new(renderer), task_id, episodes, steps, seed)
+}
+
+/// [`record_rollouts`] with a given renderer, whose frame size must be the default camera's
+/// (84 x 84).
+///
+/// # Errors
+///
+/// As [`record_rollouts`], and a renderer of another frame size.
+pub fn record_rollouts_with(
+    renderer: Arc<Renderer>,
+    task_id: &str,
+    episodes: u32,
+    steps: u32,
+    seed: u64,
+) -> cde_core::Result<Vec<RecordedEpisode>> {
+    let task = TaskSpec::get(task_id)?;
+    let mut env = make_env(task.id, &EnvConfig::default(), Some(renderer))?;
+    let mut policy = env.scripted_policy();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut recorded = Vec::with_capacity(2 * episodes as usize);
+    for index in 0..2 * episodes {
+        let scripted = index < episodes;
+        let episode_seed = seed.wrapping_mul(7919).wrapping_add(u64::from(index));
+        let obs = env.reset(episode_seed)?;
+        policy.reset();
+        let mut frames = Vec::with_capacity(steps as usize + 1);
+        frames.push(LabelledFrame::from(&obs));
+        for _ in 0..steps {
+            let action = if scripted {
+                policy.act(&env.privileged())?
+            } else {
+                Action::new((0..task.action_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+            };
+            let step = env.step(&action)?;
+            frames.push(LabelledFrame::from(&step.obs));
+            if step.done() {
+                break;
+            }
+        }
+        recorded.push(RecordedEpisode { seed: episode_seed, frames });
+    }
+    Ok(recorded)
+}
