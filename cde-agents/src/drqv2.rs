@@ -56,8 +56,13 @@ impl Encoder {
     ///
     /// Training uses [`Encoder::forward_taped`] and [`Encoder::backward`] instead (the same
     /// function with a faster hand-written gradient, see `encoder_grad.rs`); this one is
-    /// differentiable by Burn's autodiff and is what acting and the tests use.
+    /// differentiable by Burn's autodiff and is what acting and the tests use. An encoder without
+    /// autodiff on the flex device (`encoder.valid()`, the acting copy) runs the CPU kernels of
+    /// `cpu_conv` instead of Burn's conv: the same function, several times faster.
     pub fn forward(&self, obs: Tensor<4>) -> Tensor<2> {
+        if let Some(features) = self.forward_cpu_inference(&obs) {
+            return features;
+        }
         let mut x = Encoder::normalise(obs);
         for conv in &self.convs {
             x = relu(conv.forward(x));

@@ -8,23 +8,29 @@
 //! batch-as-channels input. Its im2col has 9 columns, so the product is 32 skinny GEMMs of width 9:
 //! on the CPU the weight gradient cost 2.3-3.1x the forward pass (cde-bench `encoder_layers`).
 //! Written as `grad_W = sum_b cols(x_b) grad_out_b^T` with `cols` the 9 shifted taps of the input
-//! (im2col), it is well-shaped batched GEMMs, like PyTorch's CPU kernel; for the stride-1 convs
-//! each tap is even a contiguous slice of the flattened input, so no im2col matrix is built.
+//! (im2col), it is well-shaped batched GEMMs, like PyTorch's CPU kernel.
 //!
-//! The input gradient stays Burn's `conv_transpose2d` (burn-flex: GEMM plus col2im, fast), and
-//! the ReLU and bias gradients are elementwise. The rest of the update (trunks, heads, CDE's
-//! concept model) stays on Burn's autodiff: the agent cuts the graph at the encoder output
-//! (`Tensor::from_inner(repr).require_grad()`), reads that leaf's gradient after `backward()`
-//! and hands it to [`Encoder::backward`]. `tests::matches_autodiff` checks the result against
-//! Burn's autodiff on every layer shape of the encoder.
+//! Two implementations of the same math, chosen by where the encoder's weights live:
+//! - on the flex (CPU) device, `cpu_conv`: im2col and one GEMM per sample on plain slices, forward
+//!   and backward, parallel over the batch;
+//! - on any other device (wgpu), Burn tensor ops: the weight gradient as batched GEMMs over
+//!   shifted slices (for the stride-1 convs each tap is a contiguous slice of the flattened input,
+//!   so no im2col matrix is built), the input gradient as Burn's `conv_transpose2d`.
+//!
+//! The rest of the update (trunks, heads, CDE's concept model) stays on Burn's autodiff: the agent
+//! cuts the graph at the encoder output (`Tensor::from_inner(repr).require_grad()`), reads that
+//! leaf's gradient after `backward()` and hands it to [`Encoder::backward`].
+//! `tests::matches_autodiff` checks both implementations against Burn's autodiff.
 
 use burn::module::Module;
+use burn::nn::PaddingConfig2d;
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
 use burn::tensor::module::conv_transpose2d;
 use burn::tensor::ops::{ConvTransposeOptions, PadMode};
-use burn::tensor::{Slice, Tensor};
+use burn::tensor::{Device, Slice, Tensor, TensorData};
 
+use crate::cpu_conv::{self, ConvGeometry};
 use crate::drqv2::Encoder;
 
 /// What [`Encoder::backward`] needs from the forward pass: the input of every conv and the output
@@ -32,7 +38,15 @@ use crate::drqv2::Encoder;
 /// all without autodiff.
 #[derive(Clone, Debug)]
 pub struct EncoderTape {
-    activations: Vec<Tensor<4>>,
+    activations: Activations,
+}
+
+#[derive(Clone, Debug)]
+enum Activations {
+    /// Burn tensors (every device but flex).
+    Tensors(Vec<Tensor<4>>),
+    /// Plain `[B, C, H, W]` floats for `cpu_conv` (flex), with each conv's geometry.
+    Cpu { values: Vec<Vec<f32>>, geometries: Vec<ConvGeometry>, batch: usize },
 }
 
 impl Encoder {
@@ -40,6 +54,11 @@ impl Encoder {
     /// [`Encoder::backward`]. `obs` and the output have no autodiff association whatever the
     /// encoder's device.
     pub fn forward_taped(&self, obs: Tensor<4>) -> (Tensor<2>, EncoderTape) {
+        if let Some(geometries) = self.cpu_geometries(obs.dims()) {
+            let (output, values) = self.forward_cpu(obs, &geometries, true);
+            let activations = Activations::Cpu { values, geometries, batch: output.dims()[0] };
+            return (output, EncoderTape { activations });
+        }
         let encoder = self.valid();
         let mut x = Encoder::normalise(obs.inner());
         let mut activations = Vec::with_capacity(encoder.convs.len() + 1);
@@ -49,14 +68,89 @@ impl Encoder {
         }
         let [batch, channels, height, width] = x.dims();
         activations.push(x.clone());
-        (x.reshape([batch, channels * height * width]), EncoderTape { activations })
+        (x.reshape([batch, channels * height * width]), EncoderTape { activations: Activations::Tensors(activations) })
     }
 
     /// The gradients of the encoder's parameters given the gradient of the loss with respect to
     /// its output (`[B, repr_dim]`, as [`Encoder::forward_taped`] returned it), keyed by parameter
     /// id as Burn's `GradientsParams::from_module` would give them.
     pub fn backward(&self, tape: EncoderTape, grad_output: Tensor<2>) -> GradientsParams {
-        let EncoderTape { activations } = tape;
+        match tape.activations {
+            Activations::Tensors(activations) => self.backward_tensors(activations, grad_output),
+            Activations::Cpu { values, geometries, batch } => self.backward_cpu(values, &geometries, batch, grad_output),
+        }
+    }
+
+    /// The geometry of every conv when the weights live on the flex device and every conv is one
+    /// `cpu_conv` handles; `None` sends the caller to Burn's tensor ops.
+    fn cpu_geometries(&self, [_, channels, mut height, mut width]: [usize; 4]) -> Option<Vec<ConvGeometry>> {
+        let device = self.convs.first()?.weight.val().device().without_autodiff();
+        if device != Device::flex() {
+            return None;
+        }
+        let mut c_in = channels;
+        let mut geometries = Vec::with_capacity(self.convs.len());
+        for conv in &self.convs {
+            let [c_out, weight_c_in, kernel, kernel_w] = conv.weight.dims();
+            let plain = conv.groups == 1 && conv.dilation == [1, 1] && matches!(conv.padding, PaddingConfig2d::Valid);
+            if !plain || kernel != kernel_w || conv.stride[0] != conv.stride[1] || weight_c_in != c_in || height < kernel || width < kernel {
+                return None;
+            }
+            let geometry = ConvGeometry { c_in, c_out, in_h: height, in_w: width, kernel, stride: conv.stride[0] };
+            (c_in, height, width) = (c_out, geometry.out_h(), geometry.out_w());
+            geometries.push(geometry);
+        }
+        Some(geometries)
+    }
+
+    /// The flex forward: `[B, repr_dim]` on the flex device, and (when `keep`) every conv's input
+    /// plus the last output as plain floats.
+    fn forward_cpu(&self, obs: Tensor<4>, geometries: &[ConvGeometry], keep: bool) -> (Tensor<2>, Vec<Vec<f32>>) {
+        let batch = obs.dims()[0];
+        let device = obs.device().without_autodiff();
+        let mut x: Vec<f32> = floats(obs.inner().into_data());
+        x.iter_mut().for_each(|v| *v = *v / 255.0 - 0.5);
+        let mut kept = Vec::with_capacity(if keep { geometries.len() + 1 } else { 0 });
+        for (conv, &geometry) in self.convs.iter().zip(geometries) {
+            let weight = floats(conv.weight.val().inner().into_data());
+            let bias = conv.bias.as_ref().map(|b| floats(b.val().inner().into_data()));
+            let y = cpu_conv::forward_relu(geometry, &x, &weight, bias.as_deref());
+            if keep {
+                kept.push(x);
+            }
+            x = y;
+        }
+        let repr_dim = x.len() / batch;
+        if keep {
+            kept.push(x.clone());
+        }
+        (Tensor::from_data(TensorData::new(x, [batch, repr_dim]), &device), kept)
+    }
+
+    fn backward_cpu(&self, activations: Vec<Vec<f32>>, geometries: &[ConvGeometry], batch: usize, grad_output: Tensor<2>) -> GradientsParams {
+        let mut grads = GradientsParams::new();
+        let mut grad = floats(grad_output.inner().into_data());
+        for (index, conv) in self.convs.iter().enumerate().rev() {
+            let geometry = geometries[index];
+            let device = conv.weight.val().device().without_autodiff();
+            let weight = floats(conv.weight.val().inner().into_data());
+            let (d_weight, d_bias, d_input) =
+                cpu_conv::backward_relu(geometry, &activations[index], &activations[index + 1], &grad, &weight, index > 0);
+            debug_assert_eq!(activations[index].len(), batch * geometry.in_len());
+            let weight_dims: [usize; 4] = conv.weight.dims();
+            grads.register(conv.weight.id, Tensor::<4>::from_data(TensorData::new(d_weight, weight_dims), &device));
+            if let Some(bias) = &conv.bias {
+                grads.register(bias.id, Tensor::<1>::from_data(TensorData::new(d_bias, [geometry.c_out]), &device));
+            }
+            match d_input {
+                Some(d_input) => grad = d_input,
+                None => break, // the pixels need no gradient
+            }
+        }
+        grads
+    }
+
+    fn backward_tensors(&self, activations: Vec<Tensor<4>>, grad_output: Tensor<2>) -> GradientsParams {
         let mut grads = GradientsParams::new();
         let last = activations.last().expect("a tape holds the output");
         let mut grad = grad_output.inner().reshape(last.dims());
@@ -86,6 +180,21 @@ impl Encoder {
         }
         grads
     }
+
+    /// The inference forward on the flex device through `cpu_conv` (no graph: only for an encoder
+    /// whose weights carry no autodiff, such as `encoder.valid()`); `None` elsewhere.
+    pub(crate) fn forward_cpu_inference(&self, obs: &Tensor<4>) -> Option<Tensor<2>> {
+        if self.convs.first()?.weight.val().is_autodiff() || obs.is_autodiff() {
+            return None;
+        }
+        let geometries = self.cpu_geometries(obs.dims())?;
+        Some(self.forward_cpu(obs.clone(), &geometries, false).0)
+    }
+}
+
+/// A float tensor's values (f32 on every device the agent uses).
+fn floats(data: TensorData) -> Vec<f32> {
+    data.try_into_vec::<f32>().expect("f32 tensor")
 }
 
 /// `dL/dW` of a valid (unpadded, undilated, ungrouped) conv: `[C_out, C_in, kh, kw]` from its input
@@ -147,8 +256,6 @@ fn weight_gradient_im2col(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2
 
 #[cfg(test)]
 mod tests {
-    use burn::tensor::{Device, TensorData};
-
     use super::*;
     use crate::drqv2::EncoderConfig;
 
@@ -158,26 +265,42 @@ mod tests {
 
     /// The hand-written backward equals Burn's autodiff on a small encoder with DrQ-v2's layer
     /// pattern (stride-2 first conv, odd sizes, so output padding is exercised), for a loss that
-    /// weighs every output element differently.
+    /// weighs every output element differently: on flex (the `cpu_conv` kernels) and on wgpu
+    /// (Burn's tensor ops).
     #[test]
     fn matches_autodiff() {
-        let device = Device::flex().autodiff();
+        let mut devices = vec![Device::flex()];
+        #[cfg(feature = "wgpu")]
+        devices.push(crate::burn_device(cde_core::DeviceKind::Wgpu).unwrap());
+        for device in devices {
+            check_against_autodiff(device);
+        }
+    }
+
+    fn check_against_autodiff(plain: Device) {
+        let device = plain.clone().autodiff();
         let encoder = Encoder::new(EncoderConfig { input_channels: 6, num_filters: 5 }, &device, 3);
         let (batch, side) = (3usize, 21usize);
         let pixels: Vec<f32> = (0..batch * 6 * side * side).map(|i| ((i * 2654435761) >> 24) as u8 as f32).collect();
-        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 6, side, side]), &device.clone().without_autodiff());
+        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 6, side, side]), &plain);
 
         let out = encoder.forward(Tensor::from_inner(obs.clone()));
         let [_, width] = out.dims();
         let weights: Vec<f32> = (0..batch * width).map(|i| ((i % 17) as f32 - 8.0) / 8.0).collect();
-        let weights = Tensor::<2>::from_data(TensorData::new(weights, [batch, width]), &device.clone().without_autodiff());
-        let mut autodiff = out.mul(Tensor::from_inner(weights.clone())).sum().backward();
+        let weights = Tensor::<2>::from_data(TensorData::new(weights, [batch, width]), &plain);
+        let mut autodiff = out.clone().mul(Tensor::from_inner(weights.clone())).sum().backward();
         let mut expected = GradientsParams::from_module(&mut autodiff, &encoder);
 
-        let (taped, tape) = encoder.forward_taped(obs);
+        let (taped, tape) = encoder.forward_taped(obs.clone());
+        assert_eq!(taped.dims(), [batch, width]);
+        let inference = encoder.valid().forward(obs);
+        for (name, features) in [("forward_taped", taped), ("valid().forward", inference)] {
+            for (a, b) in values(out.clone().inner()).iter().zip(values(features)) {
+                assert!((a - b).abs() <= 1e-4 * a.abs().max(1.0), "{plain:?}: {name} gives {b}, autodiff forward {a}");
+            }
+        }
         let mut got = encoder.backward(tape, weights.clone());
         assert_eq!(got.len(), expected.len());
-        assert_eq!(taped.dims(), [batch, width]);
 
         let mut ids = Vec::new();
         encoder.visit(&mut ParamIds(&mut ids));
@@ -188,7 +311,7 @@ mod tests {
             };
             let scale = e.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
             for (a, b) in e.iter().zip(&g) {
-                assert!((a - b).abs() <= 1e-4 * scale, "{dims}-d parameter: autodiff {a} vs hand-written {b}");
+                assert!((a - b).abs() <= 1e-4 * scale, "{plain:?}, {dims}-d parameter: autodiff {a} vs hand-written {b}");
             }
         }
     }

@@ -36,6 +36,7 @@ mod adam;
 mod agent;
 mod cde;
 mod config;
+mod cpu_conv;
 mod device;
 mod drqv2;
 mod encoder_grad;

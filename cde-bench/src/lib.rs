@@ -7,6 +7,11 @@
 //! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
 //! update) measure the same thing; the default is criterion's wall clock.
 
+/// Every benchmark links this crate, so they all measure with the allocator `cargo xtask` trains
+/// with (see its `main.rs`): glibc's malloc would unmap and re-fault every tensor above 32 MiB.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 

@@ -29,6 +29,12 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::config::{Preset, TrainConfig};
 
+/// mimalloc rather than glibc's malloc: glibc maps and unmaps every allocation above 32 MiB, and a
+/// batch-256 activation of the encoder is 55 MB, so each update would fault its memory in again
+/// (a fifth of an update's CPU time at batch 256; cde-bench `update`).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// CDE-rs: Concept-Driven Exploration for visual RL, in Rust.
 #[derive(Parser, Debug)]
 #[command(name = "cargo xtask", version, about, long_about = None)]

@@ -1,0 +1,364 @@
+//! The encoder's convolutions on the CPU, forward and backward, as plain slice code: im2col and one
+//! GEMM per sample (the `gemm` crate burn-flex itself uses, with its AVX-512 kernels switched on),
+//! parallel over the batch with rayon.
+//!
+//! # Why
+//! The encoder is most of a DrQ-v2 update (4 convs over 9x84x84 frames, 21.6 GFLOP per forward
+//! at batch 256, done for `obs` and `next_obs`, plus the backward). burn-flex's generic conv
+//! runs the im2col over the whole batch at once, builds its conv gradients as further convs or
+//! transposed convs with a scalar col2im, and allocates a fresh 55 MB tensor for every step in
+//! between. Written for exactly this case (valid padding, square kernel, no dilation, no groups,
+//! bias, ReLU fused) the forward is one `[C_out, C_in*k*k] x [C_in*k*k, H'W']` product per sample
+//! whose im2col matrix (1.5 MB) stays in cache, and the backward per sample is the weight
+//! gradient `g cols^T`, the column gradient `W^T g` and a col2im.
+//!
+//! The math is Burn's own: [`crate::drqv2::Encoder`] uses these kernels on the flex device and
+//! Burn's tensor ops on every other device, and `encoder_grad::tests` checks both against Burn's
+//! autodiff.
+//!
+//! # Determinism
+//! Every sample's work is single-threaded and the weight gradient is summed per fixed chunk of
+//! [`CHUNK`] samples, then over the chunks in order: the result does not depend on the number of
+//! threads or on how rayon schedules them.
+
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+/// Samples whose weight gradients one task sums before the ordered reduction over tasks.
+const CHUNK: usize = 8;
+
+/// One valid conv (no padding, no dilation, one group) with a square kernel, on `[C_in, H, W]`
+/// samples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ConvGeometry {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub in_h: usize,
+    pub in_w: usize,
+    pub kernel: usize,
+    pub stride: usize,
+}
+
+impl ConvGeometry {
+    pub fn out_h(&self) -> usize {
+        (self.in_h - self.kernel) / self.stride + 1
+    }
+
+    pub fn out_w(&self) -> usize {
+        (self.in_w - self.kernel) / self.stride + 1
+    }
+
+    /// Floats of one input sample.
+    pub fn in_len(&self) -> usize {
+        self.c_in * self.in_h * self.in_w
+    }
+
+    /// Output positions per channel (`P`).
+    fn positions(&self) -> usize {
+        self.out_h() * self.out_w()
+    }
+
+    /// Floats of one output sample.
+    pub fn out_len(&self) -> usize {
+        self.c_out * self.positions()
+    }
+
+    /// Rows of the im2col matrix (`K = C_in * k * k`, PyTorch's weight layout flattened).
+    fn taps(&self) -> usize {
+        self.c_in * self.kernel * self.kernel
+    }
+
+    /// Floats of the weight `[C_out, C_in, k, k]`.
+    pub fn weight_len(&self) -> usize {
+        self.c_out * self.taps()
+    }
+}
+
+/// `relu(conv(x) + bias)` for a batch of samples `x` (`[B, C_in, H, W]` flattened), returning
+/// `[B, C_out, H', W']` flattened. `weight` is `[C_out, C_in, k, k]` flattened.
+pub(crate) fn forward_relu(geometry: ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+    let batch = x.len() / geometry.in_len();
+    assert_eq!(x.len(), batch * geometry.in_len(), "conv input is not a whole number of samples");
+    assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
+    let (k, p) = (geometry.taps(), geometry.positions());
+    let mut y = vec![0f32; batch * geometry.out_len()];
+    y.par_chunks_mut(geometry.out_len()).zip(x.par_chunks(geometry.in_len())).for_each_init(
+        || vec![0f32; k * p],
+        |cols, (y_b, x_b)| {
+            im2col(geometry, x_b, cols);
+            gemm_into(y_b, Layout::row_major(geometry.c_out, p), false, weight, Layout::row_major(geometry.c_out, k), cols, Layout::row_major(k, p));
+            for (channel, row) in y_b.chunks_mut(p).enumerate() {
+                let b = bias.map_or(0.0, |b| b[channel]);
+                for v in row {
+                    *v = (*v + b).max(0.0);
+                }
+            }
+        },
+    );
+    y
+}
+
+/// The gradients of [`forward_relu`] given its input `x`, its output `y` and the gradient of the
+/// loss with respect to `y`: `(dW, db, dx)`, with `dx` only when `input_gradient` (the first conv's
+/// pixels need none).
+pub(crate) fn backward_relu(
+    geometry: ConvGeometry,
+    x: &[f32],
+    y: &[f32],
+    grad_y: &[f32],
+    weight: &[f32],
+    input_gradient: bool,
+) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>) {
+    let batch = x.len() / geometry.in_len();
+    assert_eq!(x.len(), batch * geometry.in_len(), "conv input is not a whole number of samples");
+    assert_eq!(y.len(), batch * geometry.out_len(), "conv output size");
+    assert_eq!(grad_y.len(), y.len(), "conv output gradient size");
+    assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
+    let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
+    let chunk = |index: usize, dx: Option<&mut [f32]>| {
+        let samples = index * CHUNK..((index + 1) * CHUNK).min(batch);
+        let range = |len: usize| samples.start * len..samples.end * len;
+        backward_chunk(geometry, &x[range(in_len)], &y[range(out_len)], &grad_y[range(out_len)], weight, dx)
+    };
+    let mut dx = input_gradient.then(|| vec![0f32; x.len()]);
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = match dx.as_mut() {
+        Some(dx) => dx.par_chunks_mut(CHUNK * in_len).enumerate().map(|(index, dx)| chunk(index, Some(dx))).collect(),
+        None => (0..batch.div_ceil(CHUNK)).into_par_iter().map(|index| chunk(index, None)).collect(),
+    };
+    let mut d_weight = vec![0f32; geometry.weight_len()];
+    let mut d_bias = vec![0f32; geometry.c_out];
+    for (w, b) in partials {
+        d_weight.iter_mut().zip(w).for_each(|(sum, v)| *sum += v);
+        d_bias.iter_mut().zip(b).for_each(|(sum, v)| *sum += v);
+    }
+    (d_weight, d_bias, dx)
+}
+
+/// [`backward_relu`] for a few consecutive samples, one after the other: their summed weight and
+/// bias gradients, and their input gradients written into `dx`.
+fn backward_chunk(
+    geometry: ConvGeometry,
+    x: &[f32],
+    y: &[f32],
+    grad_y: &[f32],
+    weight: &[f32],
+    mut dx: Option<&mut [f32]>,
+) -> (Vec<f32>, Vec<f32>) {
+    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
+    let mut d_weight = vec![0f32; geometry.weight_len()];
+    let mut d_bias = vec![0f32; c_out];
+    let mut grad = vec![0f32; c_out * p];
+    let mut cols = vec![0f32; k * p];
+    let samples = x.len() / geometry.in_len();
+    for s in 0..samples {
+        let out = s * geometry.out_len()..(s + 1) * geometry.out_len();
+        // ReLU: no gradient where the output is 0 (PyTorch's threshold_backward).
+        for ((g, &gy), &out) in grad.iter_mut().zip(&grad_y[out.clone()]).zip(&y[out]) {
+            *g = if out > 0.0 { gy } else { 0.0 };
+        }
+        for (sum, row) in d_bias.iter_mut().zip(grad.chunks(p)) {
+            *sum += row.iter().sum::<f32>();
+        }
+        let x_s = &x[s * geometry.in_len()..(s + 1) * geometry.in_len()];
+        // dW += g cols^T: [C_out, P] x [P, K].
+        im2col(geometry, x_s, &mut cols);
+        gemm_into(&mut d_weight, Layout::row_major(c_out, k), true, &grad, Layout::row_major(c_out, p), &cols, Layout::row_major(k, p).transposed());
+        if let Some(dx) = dx.as_deref_mut() {
+            // dcols = W^T g: [K, C_out] x [C_out, P], then scattered back onto the input.
+            gemm_into(&mut cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), &grad, Layout::row_major(c_out, p));
+            col2im(geometry, &cols, &mut dx[s * geometry.in_len()..(s + 1) * geometry.in_len()]);
+        }
+    }
+    (d_weight, d_bias)
+}
+
+/// `cols[(c, i, j), (y, x)] = x[c, s*y + i, s*x + j]`: `[C_in*k*k, H'*W']`, each row the input
+/// channel shifted by one tap.
+fn im2col(geometry: ConvGeometry, x: &[f32], cols: &mut [f32]) {
+    let ConvGeometry { c_in, in_h, in_w, kernel, stride, .. } = geometry;
+    let (out_h, out_w, p) = (geometry.out_h(), geometry.out_w(), geometry.positions());
+    for c in 0..c_in {
+        let channel = &x[c * in_h * in_w..(c + 1) * in_h * in_w];
+        for i in 0..kernel {
+            for j in 0..kernel {
+                let row = &mut cols[((c * kernel + i) * kernel + j) * p..][..p];
+                for (y, dst) in row.chunks_exact_mut(out_w).enumerate().take(out_h) {
+                    let src = &channel[(stride * y + i) * in_w + j..];
+                    if stride == 1 {
+                        dst.copy_from_slice(&src[..out_w]);
+                    } else {
+                        dst.iter_mut().zip(src.iter().step_by(stride)).for_each(|(d, &v)| *d = v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col`]: `dx[c, s*y + i, s*x + j] += cols[(c, i, j), (y, x)]` over all taps,
+/// into a zeroed `dx`.
+fn col2im(geometry: ConvGeometry, cols: &[f32], dx: &mut [f32]) {
+    let ConvGeometry { c_in, in_h, in_w, kernel, stride, .. } = geometry;
+    let (out_w, p) = (geometry.out_w(), geometry.positions());
+    for c in 0..c_in {
+        let channel = &mut dx[c * in_h * in_w..(c + 1) * in_h * in_w];
+        for i in 0..kernel {
+            for j in 0..kernel {
+                let row = &cols[((c * kernel + i) * kernel + j) * p..][..p];
+                for (y, src) in row.chunks_exact(out_w).enumerate() {
+                    let dst = &mut channel[(stride * y + i) * in_w + j..];
+                    if stride == 1 {
+                        dst[..out_w].iter_mut().zip(src).for_each(|(d, &v)| *d += v);
+                    } else {
+                        dst.iter_mut().step_by(stride).zip(src).for_each(|(d, &v)| *d += v);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A strided matrix: element `(r, c)` at `r * row_stride + c * col_stride`.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl Layout {
+    fn row_major(rows: usize, cols: usize) -> Layout {
+        Layout { rows, cols, row_stride: cols, col_stride: 1 }
+    }
+
+    fn transposed(self) -> Layout {
+        Layout { rows: self.cols, cols: self.rows, row_stride: self.col_stride, col_stride: self.row_stride }
+    }
+
+    /// Floats from the first element to one past the last.
+    fn span(&self) -> usize {
+        if self.rows == 0 || self.cols == 0 { 0 } else { (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride + 1 }
+    }
+}
+
+/// `dst = lhs rhs` (or `dst += lhs rhs` when `accumulate`), single-threaded: callers parallelise
+/// over samples, which keeps the result independent of the thread count.
+fn gemm_into(dst: &mut [f32], d: Layout, accumulate: bool, lhs: &[f32], l: Layout, rhs: &[f32], r: Layout) {
+    assert!(d.rows == l.rows && d.cols == r.cols && l.cols == r.rows, "gemm shapes {d:?} = {l:?} x {r:?}");
+    assert!(d.span() <= dst.len() && l.span() <= lhs.len() && r.span() <= rhs.len(), "gemm operand out of bounds");
+    let stride = |s: usize| isize::try_from(s).expect("stride fits isize");
+    // SAFETY: every element the three layouts address lies inside its slice (checked above), and
+    // `dst` is borrowed mutably, so it overlaps neither operand.
+    unsafe {
+        gemm::gemm(
+            d.rows,
+            d.cols,
+            l.cols,
+            dst.as_mut_ptr(),
+            stride(d.col_stride),
+            stride(d.row_stride),
+            accumulate,
+            lhs.as_ptr(),
+            stride(l.col_stride),
+            stride(l.row_stride),
+            rhs.as_ptr(),
+            stride(r.col_stride),
+            stride(r.row_stride),
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            Parallelism::None,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition, one output at a time, in f64.
+    fn naive(geometry: ConvGeometry, x: &[f32], weight: &[f32], bias: &[f32]) -> Vec<f64> {
+        let ConvGeometry { c_in, c_out, in_h, in_w, kernel, stride } = geometry;
+        let (out_h, out_w) = (geometry.out_h(), geometry.out_w());
+        let batch = x.len() / geometry.in_len();
+        let mut y = vec![0f64; batch * geometry.out_len()];
+        for b in 0..batch {
+            for o in 0..c_out {
+                for oy in 0..out_h {
+                    for ox in 0..out_w {
+                        let mut sum = f64::from(bias[o]);
+                        for c in 0..c_in {
+                            for i in 0..kernel {
+                                for j in 0..kernel {
+                                    let xv = x[((b * c_in + c) * in_h + stride * oy + i) * in_w + stride * ox + j];
+                                    sum += f64::from(xv) * f64::from(weight[((o * c_in + c) * kernel + i) * kernel + j]);
+                                }
+                            }
+                        }
+                        y[((b * c_out + o) * out_h + oy) * out_w + ox] = sum.max(0.0);
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    fn values(n: usize, salt: usize) -> Vec<f32> {
+        (0..n).map(|i| (((i + salt) * 2654435761usize) >> 20 & 0xff) as f32 / 128.0 - 1.0).collect()
+    }
+
+    /// Forward equals the definition; the backward equals central finite differences of
+    /// `sum(w_out * y)` in the weights, the bias and the input, for both strides and a batch that
+    /// is not a multiple of the chunk.
+    #[test]
+    fn forward_and_backward_match_the_definition() {
+        for stride in [1, 2] {
+            let geometry = ConvGeometry { c_in: 3, c_out: 4, in_h: 9, in_w: 8, kernel: 3, stride };
+            let batch = CHUNK + 3;
+            let x = values(batch * geometry.in_len(), 1);
+            let weight = values(geometry.weight_len(), 2);
+            let bias = values(geometry.c_out, 3);
+            let y = forward_relu(geometry, &x, &weight, Some(&bias));
+            let expected = naive(geometry, &x, &weight, &bias);
+            for (a, b) in y.iter().zip(&expected) {
+                assert!((f64::from(*a) - b).abs() < 1e-4, "forward {a} vs definition {b}");
+            }
+
+            let w_out = values(y.len(), 4);
+            let loss = |x: &[f32], weight: &[f32], bias: &[f32]| -> f64 {
+                naive(geometry, x, weight, bias).iter().zip(&w_out).map(|(a, b)| a * f64::from(*b)).sum()
+            };
+            let (d_weight, d_bias, dx) = backward_relu(geometry, &x, &y, &w_out, &weight, true);
+            let dx = dx.unwrap();
+            // Small enough that no output crosses ReLU's kink (the loss is piecewise linear).
+            let h = 1e-3f32;
+            let check = |name: &str, got: f32, plus: f64, minus: f64| {
+                let numeric = (plus - minus) / (2.0 * f64::from(h));
+                assert!((f64::from(got) - numeric).abs() < 1e-2 * numeric.abs().max(1.0), "{name}: {got} vs numeric {numeric}");
+            };
+            for index in (0..weight.len()).step_by(7) {
+                let (mut plus, mut minus) = (weight.clone(), weight.clone());
+                plus[index] += h;
+                minus[index] -= h;
+                check("dW", d_weight[index], loss(&x, &plus, &bias), loss(&x, &minus, &bias));
+            }
+            for index in 0..bias.len() {
+                let (mut plus, mut minus) = (bias.clone(), bias.clone());
+                plus[index] += h;
+                minus[index] -= h;
+                check("db", d_bias[index], loss(&x, &weight, &plus), loss(&x, &weight, &minus));
+            }
+            for index in (0..x.len()).step_by(13) {
+                let (mut plus, mut minus) = (x.clone(), x.clone());
+                plus[index] += h;
+                minus[index] -= h;
+                check("dx", dx[index], loss(&plus, &weight, &bias), loss(&minus, &weight, &bias));
+            }
+            let (_, _, none) = backward_relu(geometry, &x, &y, &w_out, &weight, false);
+            assert!(none.is_none());
+        }
+    }
+}
