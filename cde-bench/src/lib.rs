@@ -9,6 +9,7 @@
 
 /// Every benchmark links this crate, so they all measure with the allocator `cargo xtask` trains
 /// with (see its `main.rs`): glibc's malloc would unmap and re-fault every tensor above 32 MiB.
+/// [`criterion`] also turns mimalloc's purging off, as xtask does.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -92,8 +93,12 @@ impl Measurement for Clock {
     }
 }
 
-/// Criterion with the clock `CDE_BENCH_CLOCK` names.
+/// Criterion with the clock `CDE_BENCH_CLOCK` names, and mimalloc told to keep freed pages.
 pub fn criterion() -> Criterion<Clock> {
+    /// `mi_option_purge_delay` in mimalloc.h (libmimalloc-sys is pinned); -1 = never purge.
+    const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: setting an option is a plain store that mimalloc reads on its next purge.
+    unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) }
     Criterion::default().with_measurement(Clock::from_env())
 }
 

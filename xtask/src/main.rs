@@ -30,10 +30,20 @@ use clap::{Args, Parser, Subcommand};
 use crate::config::{Preset, TrainConfig};
 
 /// mimalloc rather than glibc's malloc: glibc maps and unmaps every allocation above 32 MiB, and a
-/// batch-256 activation of the encoder is 55 MB, so each update would fault its memory in again
-/// (a fifth of an update's CPU time at batch 256; cde-bench `update`).
+/// batch-256 activation of the encoder is 55 MB, so each update would fault its memory in again.
+/// With [`keep_freed_memory`] an update reuses the pages of the one before (a batch-256 update
+/// cost 6.6 CPU-s on glibc, 3.0 on plain mimalloc, 2.4 without purging; cde-bench `update`).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// Tells mimalloc never to return freed pages to the OS: training allocates the same tensors
+/// every update, so its peak is its steady state.
+fn keep_freed_memory() {
+    /// `mi_option_purge_delay` in mimalloc.h (libmimalloc-sys is pinned); -1 = never purge.
+    const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: setting an option is a plain store that mimalloc reads on its next purge.
+    unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) }
+}
 
 /// CDE-rs: Concept-Driven Exploration for visual RL, in Rust.
 #[derive(Parser, Debug)]
@@ -238,6 +248,7 @@ struct ReportArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    keep_freed_memory();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
