@@ -630,6 +630,7 @@ impl Agent {
         let (repr, encoder_tape) = self.encoder.forward_taped(obs.clone());
         let repr = Tensor::from_inner(repr).require_grad();
         let mut recon_loss = None;
+        let mut recon_backward = None;
         let mut reconstruction = None;
         let mut visible = None;
         let concept = match &self.concept {
@@ -637,14 +638,21 @@ impl Agent {
             Some(model) => {
                 let embeddings = model.head.forward(repr.clone());
                 let masks = batch.last_obs_masks();
-                let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.train_device);
-                let logits = model.decoder.forward(embeddings.c_plus.clone());
-                let per_sample = cde::bce_per_sample(logits, target);
+                let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.device);
+                // The decoder's transposed convs run outside the graph with a hand-written
+                // backward (decoder_grad.rs); β·L_recons reaches its first layer, c+, the head and
+                // the encoder through the surrogate sum(hidden · dL/dhidden).
+                let hidden = model.decoder.hidden(embeddings.c_plus.clone());
+                let (logits, tape) = model.decoder.deconvs_taped(hidden.clone(), self.config.num_concepts);
+                let per_sample = cde::bce_per_sample(logits.clone(), target.clone());
+                let grad_logits = cde::bce_gradient(logits, target).mul_scalar(self.config.cde.beta);
+                let (deconv_grads, grad_hidden) = model.decoder.deconvs_backward(tape, grad_logits);
+                recon_backward = Some((hidden.mul(Tensor::from_inner(grad_hidden)).sum(), deconv_grads));
                 let gate = self.train_gate(&masks, &batch.obs_clean_counts);
                 let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
                 visible = Some(p.clone().mean());
                 recon_loss = Some(per_sample.clone().mean());
-                reconstruction = Some(ReconstructionLoss { obs: per_sample.detach().inner(), next_obs: None });
+                reconstruction = Some(ReconstructionLoss { obs: per_sample, next_obs: None });
                 Some(cde::mix(&embeddings, Tensor::from_inner(p)))
             }
         };
@@ -725,11 +733,17 @@ impl Agent {
         let action = upload(batch.action.clone(), [b, self.config.action_dim], &self.train_device);
         let (q1, q2) = self.critic.forward(&features, action);
         let critic_loss = drqv2::critic_loss(q1.clone(), q2.clone(), Tensor::from_inner(target_q.clone()));
-        let mut total = match &recon_loss {
-            None => critic_loss.clone(),
-            Some(recon) => critic_loss.clone().mul_scalar(self.config.cde.alpha).add(recon.clone().mul_scalar(self.config.cde.beta)),
+        // What is back-propagated (the surrogate stands for β·L_recons) and what is reported.
+        let (mut total, mut reported_total) = match (&recon_backward, &recon_loss) {
+            (Some((surrogate, _)), Some(recon)) => {
+                let alpha = self.config.cde.alpha;
+                let reported = critic_loss.clone().detach().inner().mul_scalar(alpha).add(recon.clone().mul_scalar(self.config.cde.beta));
+                (critic_loss.clone().mul_scalar(alpha).add(surrogate.clone()), reported)
+            }
+            _ => (critic_loss.clone(), critic_loss.clone().detach().inner()),
         };
         for loss in auxiliary {
+            reported_total = reported_total.add(loss.clone().detach().inner());
             total = total.add(loss);
         }
         let mut grads = total.backward();
@@ -741,6 +755,9 @@ impl Agent {
             let mut head_grads = GradientsParams::from_module(&mut grads, &model.head);
             model.head = self.encoder_opt.step("concept_head", model.head.clone(), &mut head_grads);
             let mut decoder_grads = GradientsParams::from_module(&mut grads, &model.decoder);
+            if let Some((_, deconv_grads)) = recon_backward {
+                model.decoder.move_deconv_gradients(deconv_grads, &mut decoder_grads);
+            }
             model.decoder = self.decoder_opt.step("decoder", model.decoder.clone(), &mut decoder_grads);
         }
         let mut critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
@@ -762,7 +779,7 @@ impl Agent {
         }
         if let Some(recon) = recon_loss {
             metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(recon)));
-            metrics.push((names::CDE_TOTAL_LOSS.to_owned(), plain(total)));
+            metrics.push((names::CDE_TOTAL_LOSS.to_owned(), reported_total));
         }
         if let Some(v) = visible {
             metrics.push((names::CDE_VISIBLE_FRACTION.to_owned(), v));

@@ -170,8 +170,8 @@ impl MaskDecoderConfig {
 /// Reconstructs one concept's mask (as logits) from its c+; shared by all concepts.
 #[derive(Module, Debug)]
 pub struct MaskDecoder {
-    fc: Linear,
-    deconvs: Vec<ConvTranspose2d>,
+    pub(crate) fc: Linear,
+    pub(crate) deconvs: Vec<ConvTranspose2d>,
     #[module(skip)]
     num_filters: usize,
     #[module(skip)]
@@ -194,19 +194,30 @@ impl MaskDecoder {
     /// # Shapes
     /// - `c_plus`: `[B, C, m]`
     /// - output: mask logits `[B, C, H, W]`
+    ///
+    /// Differentiable by Burn's autodiff. A decoder without autodiff on the flex device (the
+    /// `valid()` copy) runs its transposed convs on the CPU kernels of `cpu_conv` instead; the
+    /// update differentiates them by hand (`decoder_grad.rs`).
     pub fn forward(&self, c_plus: Tensor<3>) -> Tensor<4> {
-        let [batch, concepts, m] = c_plus.dims();
-        let x = relu(self.fc.forward(c_plus.reshape([batch * concepts, m])));
-        let mut x = x.reshape([batch * concepts, self.num_filters, self.side, self.side]);
-        let last = self.deconvs.len() - 1;
-        for (i, deconv) in self.deconvs.iter().enumerate() {
-            x = deconv.forward(x);
-            if i < last {
-                x = relu(x);
-            }
-        }
+        let [batch, concepts, _] = c_plus.dims();
+        let hidden = self.hidden(c_plus);
+        let x = match self.deconvs_cpu_inference(&hidden) {
+            Some(x) => x,
+            None => self.deconvs_forward(hidden),
+        };
         let [_, _, height, width] = x.dims();
         x.reshape([batch, concepts, height, width])
+    }
+
+    /// The first layer: Linear(m -> F·S·S) and ReLU, as the maps the transposed convs read.
+    ///
+    /// # Shapes
+    /// - `c_plus`: `[B, C, m]`
+    /// - output: `[B*C, F, S, S]`
+    pub(crate) fn hidden(&self, c_plus: Tensor<3>) -> Tensor<4> {
+        let [batch, concepts, m] = c_plus.dims();
+        let x = relu(self.fc.forward(c_plus.reshape([batch * concepts, m])));
+        x.reshape([batch * concepts, self.num_filters, self.side, self.side])
     }
 }
 
@@ -221,6 +232,18 @@ pub fn bce_per_sample(logits: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let softplus_neg_abs = logits.clone().abs().neg().exp().log1p();
     let loss = relu(logits.clone()) - logits * target + softplus_neg_abs;
     loss.reshape([batch, concepts * height * width]).mean_dim(1).reshape([batch])
+}
+
+/// The gradient of the batch mean of [`bce_per_sample`] with respect to the logits, in closed
+/// form: `(sigmoid(l) - y) / (B·C·H·W)`. The update uses it to start the decoder's hand-written
+/// backward (`decoder_grad.rs`).
+///
+/// # Shapes
+/// - `logits`, `target`: `[B, C, H, W]`
+/// - output: `[B, C, H, W]`
+pub fn bce_gradient(logits: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
+    let count = logits.dims().iter().product::<usize>() as f64;
+    burn::tensor::activation::sigmoid(logits).sub(target).div_scalar(count)
 }
 
 /// The gate from predicted masks: p = 1 when at least `eps` pixels have

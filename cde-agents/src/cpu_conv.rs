@@ -114,62 +114,146 @@ pub(crate) fn backward_relu(
     assert_eq!(y.len(), batch * geometry.out_len(), "conv output size");
     assert_eq!(grad_y.len(), y.len(), "conv output gradient size");
     assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
+    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
     let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
-    let chunk = |index: usize, dx: Option<&mut [f32]>| {
-        let samples = index * CHUNK..((index + 1) * CHUNK).min(batch);
-        let range = |len: usize| samples.start * len..samples.end * len;
-        backward_chunk(geometry, &x[range(in_len)], &y[range(out_len)], &grad_y[range(out_len)], weight, dx)
-    };
-    let mut dx = input_gradient.then(|| vec![0f32; x.len()]);
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = match dx.as_mut() {
-        Some(dx) => dx.par_chunks_mut(CHUNK * in_len).enumerate().map(|(index, dx)| chunk(index, Some(dx))).collect(),
-        None => (0..batch.div_ceil(CHUNK)).into_par_iter().map(|index| chunk(index, None)).collect(),
-    };
-    let mut d_weight = vec![0f32; geometry.weight_len()];
-    let mut d_bias = vec![0f32; geometry.c_out];
-    for (w, b) in partials {
-        d_weight.iter_mut().zip(w).for_each(|(sum, v)| *sum += v);
-        d_bias.iter_mut().zip(b).for_each(|(sum, v)| *sum += v);
-    }
-    (d_weight, d_bias, dx)
+    let dx_len = input_gradient.then_some(in_len);
+    accumulate_over_batch(batch, dx_len, geometry.weight_len(), c_out, |s, dx, sums, [grad, cols]| {
+        let out = s * out_len..(s + 1) * out_len;
+        relu_gradient(&grad_y[out.clone()], Some(&y[out]), grad);
+        sums.add_bias(grad, p);
+        // dW += g cols^T: [C_out, P] x [P, K].
+        cols.resize(k * p, 0.0);
+        im2col(geometry, &x[s * in_len..(s + 1) * in_len], cols);
+        gemm_into(&mut sums.weight, Layout::row_major(c_out, k), true, grad, Layout::row_major(c_out, p), cols, Layout::row_major(k, p).transposed());
+        if let Some(dx) = dx {
+            // dcols = W^T g: [K, C_out] x [C_out, P], then scattered back onto the input.
+            gemm_into(cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), grad, Layout::row_major(c_out, p));
+            col2im(geometry, cols, dx);
+        }
+    })
 }
 
-/// [`backward_relu`] for a few consecutive samples, one after the other: their summed weight and
-/// bias gradients, and their input gradients written into `dx`.
-fn backward_chunk(
+/// The transposed convolution `x -> relu?(conv_transpose(x) + bias)`, the adjoint of the conv
+/// `geometry`: its input `x` is shaped like that conv's output (`[B, C_out, H', W']`), its output
+/// like that conv's input (`[B, C_in, H, W]`), and `weight` is the transposed conv's own
+/// `[C_out, C_in, k, k]` (PyTorch's `[in, out, k, k]` for ConvTranspose2d). Rows and columns of
+/// the output that no tap reaches (the output padding) hold the bias.
+pub(crate) fn transposed_forward(geometry: ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool) -> Vec<f32> {
+    let batch = x.len() / geometry.out_len();
+    assert_eq!(x.len(), batch * geometry.out_len(), "transposed conv input is not a whole number of samples");
+    assert_eq!(weight.len(), geometry.weight_len(), "transposed conv weight size");
+    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
+    let plane = geometry.in_h * geometry.in_w;
+    let mut y = vec![0f32; batch * geometry.in_len()];
+    y.par_chunks_mut(geometry.in_len()).zip(x.par_chunks(geometry.out_len())).for_each_init(
+        || vec![0f32; k * p],
+        |cols, (y_b, x_b)| {
+            gemm_into(cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), x_b, Layout::row_major(c_out, p));
+            col2im(geometry, cols, y_b);
+            for (channel, row) in y_b.chunks_mut(plane).enumerate() {
+                let b = bias.map_or(0.0, |b| b[channel]);
+                if relu {
+                    row.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
+                } else {
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            }
+        },
+    );
+    y
+}
+
+/// The gradients of [`transposed_forward`] given its input `x`, its output `y` (read only for the
+/// ReLU, so `None` without one) and the gradient of the loss with respect to `y`: `(dW, db, dx)`.
+pub(crate) fn transposed_backward(
     geometry: ConvGeometry,
     x: &[f32],
-    y: &[f32],
+    y: Option<&[f32]>,
     grad_y: &[f32],
     weight: &[f32],
-    mut dx: Option<&mut [f32]>,
-) -> (Vec<f32>, Vec<f32>) {
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let batch = x.len() / geometry.out_len();
+    assert_eq!(x.len(), batch * geometry.out_len(), "transposed conv input is not a whole number of samples");
+    assert_eq!(grad_y.len(), batch * geometry.in_len(), "transposed conv output gradient size");
+    assert!(y.is_none_or(|y| y.len() == grad_y.len()), "transposed conv output size");
+    assert_eq!(weight.len(), geometry.weight_len(), "transposed conv weight size");
     let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
-    let mut d_weight = vec![0f32; geometry.weight_len()];
-    let mut d_bias = vec![0f32; c_out];
-    let mut grad = vec![0f32; c_out * p];
-    let mut cols = vec![0f32; k * p];
-    let samples = x.len() / geometry.in_len();
-    for s in 0..samples {
-        let out = s * geometry.out_len()..(s + 1) * geometry.out_len();
-        // ReLU: no gradient where the output is 0 (PyTorch's threshold_backward).
-        for ((g, &gy), &out) in grad.iter_mut().zip(&grad_y[out.clone()]).zip(&y[out]) {
-            *g = if out > 0.0 { gy } else { 0.0 };
-        }
-        for (sum, row) in d_bias.iter_mut().zip(grad.chunks(p)) {
+    let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
+    let (d_weight, d_bias, dx) = accumulate_over_batch(batch, Some(out_len), geometry.weight_len(), geometry.c_in, |s, dx, sums, [grad, cols]| {
+        let sample = s * in_len..(s + 1) * in_len;
+        relu_gradient(&grad_y[sample.clone()], y.map(|y| &y[sample]), grad);
+        sums.add_bias(grad, geometry.in_h * geometry.in_w);
+        cols.resize(k * p, 0.0);
+        im2col(geometry, grad, cols);
+        let x_s = &x[s * out_len..(s + 1) * out_len];
+        // dW += x cols^T: [C_out, P] x [P, K]; dx = W cols: [C_out, K] x [K, P].
+        gemm_into(&mut sums.weight, Layout::row_major(c_out, k), true, x_s, Layout::row_major(c_out, p), cols, Layout::row_major(k, p).transposed());
+        let dx = dx.expect("the input gradient is always wanted");
+        gemm_into(dx, Layout::row_major(c_out, p), false, weight, Layout::row_major(c_out, k), cols, Layout::row_major(k, p));
+    });
+    (d_weight, d_bias, dx.expect("requested above"))
+}
+
+/// `grad = grad_y` where the ReLU output `y` is positive and 0 elsewhere (PyTorch's
+/// threshold_backward); a plain copy without a ReLU.
+fn relu_gradient(grad_y: &[f32], y: Option<&[f32]>, grad: &mut Vec<f32>) {
+    grad.clear();
+    match y {
+        Some(y) => grad.extend(grad_y.iter().zip(y).map(|(&g, &y)| if y > 0.0 { g } else { 0.0 })),
+        None => grad.extend_from_slice(grad_y),
+    }
+}
+
+/// One task's summed parameter gradients.
+struct Sums {
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Sums {
+    /// Adds each channel's total of `grad` (`[channels, plane]`) to the bias gradient.
+    fn add_bias(&mut self, grad: &[f32], plane: usize) {
+        for (sum, row) in self.bias.iter_mut().zip(grad.chunks(plane)) {
             *sum += row.iter().sum::<f32>();
         }
-        let x_s = &x[s * geometry.in_len()..(s + 1) * geometry.in_len()];
-        // dW += g cols^T: [C_out, P] x [P, K].
-        im2col(geometry, x_s, &mut cols);
-        gemm_into(&mut d_weight, Layout::row_major(c_out, k), true, &grad, Layout::row_major(c_out, p), &cols, Layout::row_major(k, p).transposed());
-        if let Some(dx) = dx.as_deref_mut() {
-            // dcols = W^T g: [K, C_out] x [C_out, P], then scattered back onto the input.
-            gemm_into(&mut cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), &grad, Layout::row_major(c_out, p));
-            col2im(geometry, &cols, &mut dx[s * geometry.in_len()..(s + 1) * geometry.in_len()]);
-        }
     }
-    (d_weight, d_bias)
+}
+
+/// Runs `per_sample(s, dx_s, sums, scratch)` for every sample `s` of the batch: in parallel over
+/// fixed chunks of [`CHUNK`] samples, sequentially within a chunk, then sums the chunks' weight and
+/// bias gradients in chunk order (so the result is the same on any number of threads). `dx_s` is
+/// the sample's slice of a zeroed input gradient of `dx_len` floats per sample, when asked for;
+/// `scratch` is two buffers the closure may size as it likes, reused across a chunk.
+fn accumulate_over_batch<F>(
+    batch: usize,
+    dx_len: Option<usize>,
+    weight_len: usize,
+    bias_len: usize,
+    per_sample: F,
+) -> (Vec<f32>, Vec<f32>, Option<Vec<f32>>)
+where
+    F: Fn(usize, Option<&mut [f32]>, &mut Sums, [&mut Vec<f32>; 2]) + Sync,
+{
+    let chunk = |index: usize, mut dx: Option<&mut [f32]>| {
+        let mut sums = Sums { weight: vec![0f32; weight_len], bias: vec![0f32; bias_len] };
+        let (mut first, mut second) = (Vec::new(), Vec::new());
+        for s in index * CHUNK..((index + 1) * CHUNK).min(batch) {
+            let dx_s = dx.as_deref_mut().zip(dx_len).map(|(dx, len)| &mut dx[(s - index * CHUNK) * len..][..len]);
+            per_sample(s, dx_s, &mut sums, [&mut first, &mut second]);
+        }
+        sums
+    };
+    let mut dx = dx_len.map(|len| vec![0f32; batch * len]);
+    let partials: Vec<Sums> = match (dx.as_mut(), dx_len) {
+        (Some(dx), Some(len)) => dx.par_chunks_mut(CHUNK * len).enumerate().map(|(index, dx)| chunk(index, Some(dx))).collect(),
+        _ => (0..batch.div_ceil(CHUNK)).into_par_iter().map(|index| chunk(index, None)).collect(),
+    };
+    let mut total = Sums { weight: vec![0f32; weight_len], bias: vec![0f32; bias_len] };
+    for part in partials {
+        total.weight.iter_mut().zip(part.weight).for_each(|(sum, v)| *sum += v);
+        total.bias.iter_mut().zip(part.bias).for_each(|(sum, v)| *sum += v);
+    }
+    (total.weight, total.bias, dx)
 }
 
 /// `cols[(c, i, j), (y, x)] = x[c, s*y + i, s*x + j]`: `[C_in*k*k, H'*W']`, each row the input
@@ -306,15 +390,68 @@ mod tests {
         y
     }
 
+    /// The transposed conv by its definition (each input element scatters its taps), in f64.
+    fn naive_transposed(geometry: ConvGeometry, x: &[f32], weight: &[f32], bias: &[f32], relu: bool) -> Vec<f64> {
+        let ConvGeometry { c_in, c_out, in_h, in_w, kernel, stride } = geometry;
+        let (out_h, out_w) = (geometry.out_h(), geometry.out_w());
+        let batch = x.len() / geometry.out_len();
+        let mut y = vec![0f64; batch * geometry.in_len()];
+        for b in 0..batch {
+            for c in 0..c_in {
+                for v in &mut y[(b * c_in + c) * in_h * in_w..][..in_h * in_w] {
+                    *v = f64::from(bias[c]);
+                }
+            }
+            for o in 0..c_out {
+                for oy in 0..out_h {
+                    for ox in 0..out_w {
+                        let xv = f64::from(x[((b * c_out + o) * out_h + oy) * out_w + ox]);
+                        for c in 0..c_in {
+                            for i in 0..kernel {
+                                for j in 0..kernel {
+                                    let w = f64::from(weight[((o * c_in + c) * kernel + i) * kernel + j]);
+                                    y[((b * c_in + c) * in_h + stride * oy + i) * in_w + stride * ox + j] += xv * w;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        if relu {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        y
+    }
+
     fn values(n: usize, salt: usize) -> Vec<f32> {
         (0..n).map(|i| (((i + salt) * 2654435761usize) >> 20 & 0xff) as f32 / 128.0 - 1.0).collect()
+    }
+
+    /// Asserts that `analytic[i]` is the central finite difference of `loss` in `params[i]`, for
+    /// every `every`-th parameter. The losses are piecewise linear (ReLU), so the step is small
+    /// enough that no output crosses a kink.
+    fn check_gradient(name: &str, analytic: &[f32], params: &[f32], every: usize, loss: impl Fn(&[f32]) -> f64) {
+        let h = 1e-4f32;
+        for index in (0..params.len()).step_by(every) {
+            let (mut plus, mut minus) = (params.to_vec(), params.to_vec());
+            plus[index] += h;
+            minus[index] -= h;
+            let numeric = (loss(&plus) - loss(&minus)) / (2.0 * f64::from(h));
+            let got = f64::from(analytic[index]);
+            assert!((got - numeric).abs() < 1e-2 * numeric.abs().max(1.0), "{name}[{index}]: {got} vs numeric {numeric}");
+        }
+    }
+
+    fn weighted(y: Vec<f64>, w: &[f32]) -> f64 {
+        y.iter().zip(w).map(|(a, b)| a * f64::from(*b)).sum()
     }
 
     /// Forward equals the definition; the backward equals central finite differences of
     /// `sum(w_out * y)` in the weights, the bias and the input, for both strides and a batch that
     /// is not a multiple of the chunk.
     #[test]
-    fn forward_and_backward_match_the_definition() {
+    fn conv_matches_the_definition() {
         for stride in [1, 2] {
             let geometry = ConvGeometry { c_in: 3, c_out: 4, in_h: 9, in_w: 8, kernel: 3, stride };
             let batch = CHUNK + 3;
@@ -322,43 +459,39 @@ mod tests {
             let weight = values(geometry.weight_len(), 2);
             let bias = values(geometry.c_out, 3);
             let y = forward_relu(geometry, &x, &weight, Some(&bias));
-            let expected = naive(geometry, &x, &weight, &bias);
-            for (a, b) in y.iter().zip(&expected) {
+            for (a, b) in y.iter().zip(naive(geometry, &x, &weight, &bias)) {
                 assert!((f64::from(*a) - b).abs() < 1e-4, "forward {a} vs definition {b}");
             }
-
             let w_out = values(y.len(), 4);
-            let loss = |x: &[f32], weight: &[f32], bias: &[f32]| -> f64 {
-                naive(geometry, x, weight, bias).iter().zip(&w_out).map(|(a, b)| a * f64::from(*b)).sum()
-            };
             let (d_weight, d_bias, dx) = backward_relu(geometry, &x, &y, &w_out, &weight, true);
-            let dx = dx.unwrap();
-            // Small enough that no output crosses ReLU's kink (the loss is piecewise linear).
-            let h = 1e-3f32;
-            let check = |name: &str, got: f32, plus: f64, minus: f64| {
-                let numeric = (plus - minus) / (2.0 * f64::from(h));
-                assert!((f64::from(got) - numeric).abs() < 1e-2 * numeric.abs().max(1.0), "{name}: {got} vs numeric {numeric}");
-            };
-            for index in (0..weight.len()).step_by(7) {
-                let (mut plus, mut minus) = (weight.clone(), weight.clone());
-                plus[index] += h;
-                minus[index] -= h;
-                check("dW", d_weight[index], loss(&x, &plus, &bias), loss(&x, &minus, &bias));
-            }
-            for index in 0..bias.len() {
-                let (mut plus, mut minus) = (bias.clone(), bias.clone());
-                plus[index] += h;
-                minus[index] -= h;
-                check("db", d_bias[index], loss(&x, &weight, &plus), loss(&x, &weight, &minus));
-            }
-            for index in (0..x.len()).step_by(13) {
-                let (mut plus, mut minus) = (x.clone(), x.clone());
-                plus[index] += h;
-                minus[index] -= h;
-                check("dx", dx[index], loss(&plus, &weight, &bias), loss(&minus, &weight, &bias));
-            }
+            check_gradient("dW", &d_weight, &weight, 7, |w| weighted(naive(geometry, &x, w, &bias), &w_out));
+            check_gradient("db", &d_bias, &bias, 1, |b| weighted(naive(geometry, &x, &weight, b), &w_out));
+            check_gradient("dx", &dx.unwrap(), &x, 13, |x| weighted(naive(geometry, x, &weight, &bias), &w_out));
             let (_, _, none) = backward_relu(geometry, &x, &y, &w_out, &weight, false);
             assert!(none.is_none());
+        }
+    }
+
+    /// The same for the transposed conv, with and without its ReLU, including a stride-2 output
+    /// with a row and a column no tap reaches (ConvTranspose2d's output padding).
+    #[test]
+    fn transposed_conv_matches_the_definition() {
+        for (stride, relu) in [(1, true), (2, false), (2, true)] {
+            let geometry = ConvGeometry { c_in: 2, c_out: 3, in_h: 10, in_w: 8, kernel: 3, stride };
+            let batch = CHUNK + 1;
+            let x = values(batch * geometry.out_len(), 5);
+            let weight = values(geometry.weight_len(), 6);
+            let bias = values(geometry.c_in, 7);
+            let y = transposed_forward(geometry, &x, &weight, Some(&bias), relu);
+            for (a, b) in y.iter().zip(naive_transposed(geometry, &x, &weight, &bias, relu)) {
+                assert!((f64::from(*a) - b).abs() < 1e-4, "transposed forward {a} vs definition {b}");
+            }
+            let w_out = values(y.len(), 8);
+            let (d_weight, d_bias, dx) = transposed_backward(geometry, &x, relu.then_some(&y[..]), &w_out, &weight);
+            let loss = |x: &[f32], w: &[f32], b: &[f32]| weighted(naive_transposed(geometry, x, w, b, relu), &w_out);
+            check_gradient("dW", &d_weight, &weight, 5, |w| loss(&x, w, &bias));
+            check_gradient("db", &d_bias, &bias, 1, |b| loss(&x, &weight, b));
+            check_gradient("dx", &dx, &x, 3, |x| loss(x, &weight, &bias));
         }
     }
 }

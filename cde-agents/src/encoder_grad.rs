@@ -193,7 +193,7 @@ impl Encoder {
 }
 
 /// A float tensor's values (f32 on every device the agent uses).
-fn floats(data: TensorData) -> Vec<f32> {
+pub(crate) fn floats(data: TensorData) -> Vec<f32> {
     data.try_into_vec::<f32>().expect("f32 tensor")
 }
 

@@ -37,6 +37,7 @@ mod agent;
 mod cde;
 mod config;
 mod cpu_conv;
+mod decoder_grad;
 mod device;
 mod drqv2;
 mod encoder_grad;
