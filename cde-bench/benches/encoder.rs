@@ -9,15 +9,11 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use cde_agents::burn::tensor::{Device, Tensor, TensorData};
-use cde_agents::{DeviceKind, Encoder, EncoderConfig, burn_device};
-use cde_bench::Clock;
+use cde_agents::burn::module::Module;
+use cde_agents::burn::tensor::{Tensor, TensorData};
+use cde_agents::{Encoder, EncoderConfig};
+use cde_bench::{Clock, bench_device};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-
-fn bench_device() -> (DeviceKind, Device) {
-    let kind: DeviceKind = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
-    (kind, burn_device(kind).expect("bench device"))
-}
 
 fn encoder(c: &mut Criterion<Clock>) {
     let (choice, device) = bench_device();
@@ -29,9 +25,12 @@ fn encoder(c: &mut Criterion<Clock>) {
         let pixels: Vec<f32> = (0..batch * 9 * 84 * 84).map(|i| ((i * 2654435761) >> 24) as u8 as f32).collect();
         let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 9, 84, 84]), &device.clone().without_autodiff());
         group.throughput(Throughput::Elements(batch as u64));
+        // What acting and the next_obs features run: the encoder without autodiff (on flex, the
+        // cpu_conv kernels).
+        let inference = encoder.valid();
         group.bench_function(format!("{choice}/forward/{batch}x9x84x84"), |b| {
             b.iter(|| {
-                let h = encoder.forward(Tensor::from_inner(obs.clone()));
+                let h = inference.forward(obs.clone());
                 black_box(h.sum().into_scalar::<f32>())
             })
         });

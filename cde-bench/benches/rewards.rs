@@ -6,11 +6,9 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use cde_agents::burn::tensor::{Device, Tensor, TensorData};
-use cde_agents::{
-    DeviceKind, Drnd, DrndConfig, Exploration, ExplorationInput, MaskDecoder, PixelReward, RewardFrame,
-    bce_per_sample, burn_device,
-};
+use cde_agents::burn::tensor::{Tensor, TensorData};
+use cde_agents::{Drnd, DrndConfig, Exploration, ExplorationInput, MaskDecoder, PixelReward, RewardFrame, bce_per_sample};
+use cde_bench::bench_device;
 use cde_core::Batch;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
@@ -18,11 +16,6 @@ use rand_chacha::ChaCha8Rng;
 
 const BATCH: usize = 256;
 const SIZE: usize = 84;
-
-fn bench_device() -> (DeviceKind, Device) {
-    let kind: DeviceKind = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
-    (kind, burn_device(kind).expect("bench device"))
-}
 
 fn batch(rng: &mut ChaCha8Rng) -> Batch {
     let frames = BATCH * 9 * SIZE * SIZE;

@@ -9,18 +9,12 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use cde_agents::burn::tensor::Device;
-use cde_agents::{Agent, AgentConfig, DeviceKind, Method, burn_device};
+use cde_agents::{Agent, AgentConfig, Method};
 use cde_core::Batch;
-use cde_bench::Clock;
+use cde_bench::{Clock, bench_device};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn bench_device() -> (DeviceKind, Device) {
-    let kind: DeviceKind = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
-    (kind, burn_device(kind).expect("bench device"))
-}
 
 fn batch(batch_size: usize, rng: &mut ChaCha8Rng) -> Batch {
     let frames = batch_size * 9 * 84 * 84;

@@ -16,6 +16,8 @@ static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use cde_agents::burn::tensor::Device;
+use cde_agents::{DeviceKind, burn_device};
 use criterion::Criterion;
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 
@@ -91,6 +93,15 @@ impl Measurement for Clock {
         static WALL: WallTime = WallTime;
         WALL.formatter()
     }
+}
+
+/// The device the learning benchmarks run on: `CDE_BENCH_DEVICE`, `flex` (default) or `wgpu`.
+///
+/// # Panics
+/// On any other value, or when the device cannot be opened.
+pub fn bench_device() -> (DeviceKind, Device) {
+    let kind: DeviceKind = std::env::var("CDE_BENCH_DEVICE").unwrap_or_else(|_| "flex".into()).parse().expect("CDE_BENCH_DEVICE is flex or wgpu");
+    (kind, burn_device(kind).expect("bench device"))
 }
 
 /// Criterion with the clock `CDE_BENCH_CLOCK` names, and mimalloc told to keep freed pages.
