@@ -58,6 +58,14 @@ impl ConvGeometry {
         self.out_h() * self.out_w()
     }
 
+    /// Row pitch of the im2col matrix: `P` rounded up to 16 floats (one AVX-512 register). With a
+    /// column-major view whose rows are a multiple of the register width, the `gemm` crate reads
+    /// the im2col matrix in place instead of packing a copy of it first (gemm-common's
+    /// `do_prepack_lhs`); the padding columns stay 0.
+    fn cols_pitch(&self) -> usize {
+        self.positions().next_multiple_of(16)
+    }
+
     /// Floats of one output sample.
     pub fn out_len(&self) -> usize {
         self.c_out * self.positions()
@@ -80,18 +88,16 @@ pub(crate) fn forward_relu(geometry: ConvGeometry, x: &[f32], weight: &[f32], bi
     let batch = x.len() / geometry.in_len();
     assert_eq!(x.len(), batch * geometry.in_len(), "conv input is not a whole number of samples");
     assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
-    let (k, p) = (geometry.taps(), geometry.positions());
+    let (c_out, k, p, pitch) = (geometry.c_out, geometry.taps(), geometry.positions(), geometry.cols_pitch());
     let mut y = vec![0f32; batch * geometry.out_len()];
     y.par_chunks_mut(geometry.out_len()).zip(x.par_chunks(geometry.in_len())).for_each_init(
-        || vec![0f32; k * p],
-        |cols, (y_b, x_b)| {
-            im2col(geometry, x_b, cols);
-            gemm_into(y_b, Layout::row_major(geometry.c_out, p), false, weight, Layout::row_major(geometry.c_out, k), cols, Layout::row_major(k, p));
-            for (channel, row) in y_b.chunks_mut(p).enumerate() {
+        || (vec![0f32; k * pitch], vec![0f32; c_out * pitch]),
+        |(cols, out), (y_b, x_b)| {
+            im2col(geometry, x_b, cols, pitch);
+            gemm_into(out, Layout::row_major(c_out, pitch), false, weight, Layout::row_major(c_out, k), cols, Layout::row_major(k, pitch));
+            for (channel, (row, out)) in y_b.chunks_mut(p).zip(out.chunks(pitch)).enumerate() {
                 let b = bias.map_or(0.0, |b| b[channel]);
-                for v in row {
-                    *v = (*v + b).max(0.0);
-                }
+                row.iter_mut().zip(out).for_each(|(v, &o)| *v = (o + b).max(0.0));
             }
         },
     );
@@ -114,23 +120,46 @@ pub(crate) fn backward_relu(
     assert_eq!(y.len(), batch * geometry.out_len(), "conv output size");
     assert_eq!(grad_y.len(), y.len(), "conv output gradient size");
     assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
-    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
+    let (c_out, k, p, pitch) = (geometry.c_out, geometry.taps(), geometry.positions(), geometry.cols_pitch());
     let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
     let dx_len = input_gradient.then_some(in_len);
-    accumulate_over_batch(batch, dx_len, geometry.weight_len(), c_out, |s, dx, sums, [grad, cols]| {
+    let (d_weight_t, d_bias, dx) = accumulate_over_batch(batch, dx_len, geometry.weight_len(), c_out, |s, dx, sums, [grad, cols]| {
         let out = s * out_len..(s + 1) * out_len;
         relu_gradient(&grad_y[out.clone()], Some(&y[out]), grad);
         sums.add_bias(grad, p);
         // dW += g cols^T: [C_out, P] x [P, K].
-        cols.resize(k * p, 0.0);
-        im2col(geometry, &x[s * in_len..(s + 1) * in_len], cols);
-        gemm_into(&mut sums.weight, Layout::row_major(c_out, k), true, grad, Layout::row_major(c_out, p), cols, Layout::row_major(k, p).transposed());
+        cols.resize(k * pitch, 0.0);
+        im2col(geometry, &x[s * in_len..(s + 1) * in_len], cols, pitch);
+        add_weight_gradient(&mut sums.weight, grad, cols, c_out, k, p, pitch);
         if let Some(dx) = dx {
             // dcols = W^T g: [K, C_out] x [C_out, P], then scattered back onto the input.
-            gemm_into(cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), grad, Layout::row_major(c_out, p));
-            col2im(geometry, cols, dx);
+            let dcols = Layout { rows: k, cols: p, row_stride: pitch, col_stride: 1 };
+            gemm_into(cols, dcols, false, weight, Layout::row_major(c_out, k).transposed(), grad, Layout::row_major(c_out, p));
+            col2im(geometry, cols, dx, pitch);
         }
-    })
+    });
+    (transpose(&d_weight_t, k, c_out), d_bias, dx)
+}
+
+/// `dW^T += (g cols^T)^T` for `g` `[rows, P]` and `cols` `[K, P]` (row pitch `pitch`), into the
+/// *transposed* weight gradient `[K, rows]`: with the destination column-major in `rows`, `gemm`
+/// packs only the small `g`, not the im2col matrix.
+fn add_weight_gradient(d_weight_t: &mut [f32], grad: &[f32], cols: &[f32], rows: usize, k: usize, p: usize, pitch: usize) {
+    let dst = Layout { rows, cols: k, row_stride: 1, col_stride: rows };
+    let cols_t = Layout { rows: p, cols: k, row_stride: 1, col_stride: pitch };
+    gemm_into(d_weight_t, dst, true, grad, Layout::row_major(rows, p), cols, cols_t);
+}
+
+/// `[rows, cols]` from its transpose `[cols, rows]`, both row-major.
+fn transpose(t: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    debug_assert_eq!(t.len(), rows * cols);
+    let mut out = vec![0f32; rows * cols];
+    for (r, row) in t.chunks(cols).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            out[c * rows + r] = v;
+        }
+    }
+    out
 }
 
 /// The transposed convolution `x -> relu?(conv_transpose(x) + bias)`, the adjoint of the conv
@@ -149,7 +178,7 @@ pub(crate) fn transposed_forward(geometry: ConvGeometry, x: &[f32], weight: &[f3
         || vec![0f32; k * p],
         |cols, (y_b, x_b)| {
             gemm_into(cols, Layout::row_major(k, p), false, weight, Layout::row_major(c_out, k).transposed(), x_b, Layout::row_major(c_out, p));
-            col2im(geometry, cols, y_b);
+            col2im(geometry, cols, y_b, p);
             for (channel, row) in y_b.chunks_mut(plane).enumerate() {
                 let b = bias.map_or(0.0, |b| b[channel]);
                 if relu {
@@ -177,21 +206,22 @@ pub(crate) fn transposed_backward(
     assert_eq!(grad_y.len(), batch * geometry.in_len(), "transposed conv output gradient size");
     assert!(y.is_none_or(|y| y.len() == grad_y.len()), "transposed conv output size");
     assert_eq!(weight.len(), geometry.weight_len(), "transposed conv weight size");
-    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
+    let (c_out, k, p, pitch) = (geometry.c_out, geometry.taps(), geometry.positions(), geometry.cols_pitch());
     let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
-    let (d_weight, d_bias, dx) = accumulate_over_batch(batch, Some(out_len), geometry.weight_len(), geometry.c_in, |s, dx, sums, [grad, cols]| {
+    let (d_weight_t, d_bias, dx) = accumulate_over_batch(batch, Some(out_len), geometry.weight_len(), geometry.c_in, |s, dx, sums, [grad, cols]| {
         let sample = s * in_len..(s + 1) * in_len;
         relu_gradient(&grad_y[sample.clone()], y.map(|y| &y[sample]), grad);
         sums.add_bias(grad, geometry.in_h * geometry.in_w);
-        cols.resize(k * p, 0.0);
-        im2col(geometry, grad, cols);
+        cols.resize(k * pitch, 0.0);
+        im2col(geometry, grad, cols, pitch);
         let x_s = &x[s * out_len..(s + 1) * out_len];
         // dW += x cols^T: [C_out, P] x [P, K]; dx = W cols: [C_out, K] x [K, P].
-        gemm_into(&mut sums.weight, Layout::row_major(c_out, k), true, x_s, Layout::row_major(c_out, p), cols, Layout::row_major(k, p).transposed());
+        add_weight_gradient(&mut sums.weight, x_s, cols, c_out, k, p, pitch);
         let dx = dx.expect("the input gradient is always wanted");
-        gemm_into(dx, Layout::row_major(c_out, p), false, weight, Layout::row_major(c_out, k), cols, Layout::row_major(k, p));
+        let cols_layout = Layout { rows: k, cols: p, row_stride: pitch, col_stride: 1 };
+        gemm_into(dx, Layout::row_major(c_out, p), false, weight, Layout::row_major(c_out, k), cols, cols_layout);
     });
-    (d_weight, d_bias, dx.expect("requested above"))
+    (transpose(&d_weight_t, k, c_out), d_bias, dx.expect("requested above"))
 }
 
 /// `grad = grad_y` where the ReLU output `y` is positive and 0 elsewhere (PyTorch's
@@ -256,16 +286,16 @@ where
     (total.weight, total.bias, dx)
 }
 
-/// `cols[(c, i, j), (y, x)] = x[c, s*y + i, s*x + j]`: `[C_in*k*k, H'*W']`, each row the input
-/// channel shifted by one tap.
-fn im2col(geometry: ConvGeometry, x: &[f32], cols: &mut [f32]) {
+/// `cols[(c, i, j), (y, x)] = x[c, s*y + i, s*x + j]`: `[C_in*k*k, H'*W']` with rows `pitch` floats
+/// apart, each row the input channel shifted by one tap.
+fn im2col(geometry: ConvGeometry, x: &[f32], cols: &mut [f32], pitch: usize) {
     let ConvGeometry { c_in, in_h, in_w, kernel, stride, .. } = geometry;
     let (out_h, out_w, p) = (geometry.out_h(), geometry.out_w(), geometry.positions());
     for c in 0..c_in {
         let channel = &x[c * in_h * in_w..(c + 1) * in_h * in_w];
         for i in 0..kernel {
             for j in 0..kernel {
-                let row = &mut cols[((c * kernel + i) * kernel + j) * p..][..p];
+                let row = &mut cols[((c * kernel + i) * kernel + j) * pitch..][..p];
                 for (y, dst) in row.chunks_exact_mut(out_w).enumerate().take(out_h) {
                     let src = &channel[(stride * y + i) * in_w + j..];
                     if stride == 1 {
@@ -281,14 +311,14 @@ fn im2col(geometry: ConvGeometry, x: &[f32], cols: &mut [f32]) {
 
 /// The adjoint of [`im2col`]: `dx[c, s*y + i, s*x + j] += cols[(c, i, j), (y, x)]` over all taps,
 /// into a zeroed `dx`.
-fn col2im(geometry: ConvGeometry, cols: &[f32], dx: &mut [f32]) {
+fn col2im(geometry: ConvGeometry, cols: &[f32], dx: &mut [f32], pitch: usize) {
     let ConvGeometry { c_in, in_h, in_w, kernel, stride, .. } = geometry;
     let (out_w, p) = (geometry.out_w(), geometry.positions());
     for c in 0..c_in {
         let channel = &mut dx[c * in_h * in_w..(c + 1) * in_h * in_w];
         for i in 0..kernel {
             for j in 0..kernel {
-                let row = &cols[((c * kernel + i) * kernel + j) * p..][..p];
+                let row = &cols[((c * kernel + i) * kernel + j) * pitch..][..p];
                 for (y, src) in row.chunks_exact(out_w).enumerate() {
                     let dst = &mut channel[(stride * y + i) * in_w + j..];
                     if stride == 1 {
