@@ -14,7 +14,8 @@ use std::collections::BTreeMap;
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor};
+use rayon::prelude::*;
 
 use crate::params::HostTensor;
 
@@ -157,14 +158,27 @@ impl ModuleMapper for StepMapper<'_> {
             v: Tensor::zeros([n], &grad.device()),
         });
         moments.step += 1;
-        moments.m = moments.m.clone().mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
-        moments.v = moments.v.clone().mul_scalar(beta2).add(grad.square().mul_scalar(1.0 - beta2));
         let t = moments.step as i32;
         let bias_correction1 = 1.0 - beta1.powi(t);
         let bias_correction2 = 1.0 - beta2.powi(t);
-        let denom = moments.v.clone().sqrt().div_scalar(bias_correction2.sqrt()).add_scalar(eps);
-        let update = moments.m.clone().div(denom).mul_scalar(lr / bias_correction1);
-        let mut updated = value.reshape([n]).sub(update).reshape(dims);
+        let mut updated = if value.device() == Device::flex() {
+            let constants = StepConstants {
+                beta1: beta1 as f32,
+                one_minus_beta1: (1.0 - beta1) as f32,
+                beta2: beta2 as f32,
+                one_minus_beta2: (1.0 - beta2) as f32,
+                sqrt_bias_correction2: bias_correction2.sqrt() as f32,
+                eps: eps as f32,
+                step_size: (lr / bias_correction1) as f32,
+            };
+            fused_step_flex(moments, value.reshape([n]), grad, constants).reshape(dims)
+        } else {
+            moments.m = moments.m.clone().mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
+            moments.v = moments.v.clone().mul_scalar(beta2).add(grad.square().mul_scalar(1.0 - beta2));
+            let denom = moments.v.clone().sqrt().div_scalar(bias_correction2.sqrt()).add_scalar(eps);
+            let update = moments.m.clone().div(denom).mul_scalar(lr / bias_correction1);
+            value.reshape([n]).sub(update).reshape(dims)
+        };
         if is_autodiff {
             updated = Tensor::from_inner(updated);
             if require_grad {
@@ -173,6 +187,50 @@ impl ModuleMapper for StepMapper<'_> {
         }
         Param::from_mapped_value(id, updated, mapper)
     }
+}
+
+/// One step's scalars, as f32 exactly as Burn's scalar ops would convert them.
+#[derive(Clone, Copy)]
+struct StepConstants {
+    beta1: f32,
+    one_minus_beta1: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    sqrt_bias_correction2: f32,
+    eps: f32,
+    step_size: f32,
+}
+
+/// The Adam step on the flex device as one pass over the parameter, both moments and the
+/// gradient, in place (flex hands a uniquely owned tensor's buffer over without a copy), instead
+/// of the 13 tensor ops of the generic path, each a pass over memory: about 40% of a batch-64
+/// update's non-convolution time was Adam. Every element is computed with the same f32 operations
+/// in the same order as the generic path, so the two agree bit for bit.
+fn fused_step_flex(moments: &mut Moments, value: Tensor<1>, grad: Tensor<1>, c: StepConstants) -> Tensor<1> {
+    let device = value.device();
+    let zeros = || Tensor::<1>::zeros([0], &device);
+    let mut m = std::mem::replace(&mut moments.m, zeros()).into_data();
+    let mut v = std::mem::replace(&mut moments.v, zeros()).into_data();
+    let mut p = value.into_data();
+    let g = grad.into_data();
+    {
+        let (m, v, p) = (m.as_mut_slice::<f32>().expect("f32"), v.as_mut_slice::<f32>().expect("f32"), p.as_mut_slice::<f32>().expect("f32"));
+        let g = g.as_slice::<f32>().expect("f32");
+        const BLOCK: usize = 1 << 14;
+        p.par_chunks_mut(BLOCK).zip(m.par_chunks_mut(BLOCK)).zip(v.par_chunks_mut(BLOCK)).zip(g.par_chunks(BLOCK)).for_each(
+            |(((p, m), v), g)| {
+                for (((p, m), v), &g) in p.iter_mut().zip(m).zip(v).zip(g) {
+                    *m = *m * c.beta1 + g * c.one_minus_beta1;
+                    *v = *v * c.beta2 + g * g * c.one_minus_beta2;
+                    let denom = v.sqrt() / c.sqrt_bias_correction2 + c.eps;
+                    *p -= *m / denom * c.step_size;
+                }
+            },
+        );
+    }
+    moments.m = Tensor::from_data(m, &device);
+    moments.v = Tensor::from_data(v, &device);
+    Tensor::from_data(p, &device)
 }
 
 #[cfg(test)]
@@ -213,5 +271,43 @@ mod tests {
         }
         assert_eq!(adam.step_count("scalar/w"), Some(2));
         assert!(module.w.val().is_require_grad());
+    }
+
+    /// The fused flex step gives, bit for bit, what Burn's tensor ops give for the same formulas
+    /// (the generic path other devices take), over several steps of a large parameter.
+    #[test]
+    fn fused_flex_step_equals_the_tensor_ops() {
+        let device = Device::flex();
+        let n = 40_000;
+        let tensor = |salt: usize| {
+            let values: Vec<f32> = (0..n).map(|i| (((i + salt) * 2654435761usize) >> 16 & 0xffff) as f32 / 32768.0 - 1.0).collect();
+            Tensor::<1>::from_data(TensorData::new(values, [n]), &device)
+        };
+        let (beta1, beta2, eps, lr) = (0.9f64, 0.999f64, 1e-8f64, 1e-4f64);
+        let mut fused = Moments { step: 0, m: Tensor::zeros([n], &device), v: Tensor::zeros([n], &device) };
+        let (mut m, mut v) = (Tensor::<1>::zeros([n], &device), Tensor::<1>::zeros([n], &device));
+        let (mut p_fused, mut p_ops) = (tensor(0), tensor(0));
+        for t in 1..=3 {
+            let grad = tensor(t);
+            let (bc1, bc2) = (1.0 - beta1.powi(t as i32), 1.0 - beta2.powi(t as i32));
+            let c = StepConstants {
+                beta1: beta1 as f32,
+                one_minus_beta1: (1.0 - beta1) as f32,
+                beta2: beta2 as f32,
+                one_minus_beta2: (1.0 - beta2) as f32,
+                sqrt_bias_correction2: bc2.sqrt() as f32,
+                eps: eps as f32,
+                step_size: (lr / bc1) as f32,
+            };
+            p_fused = fused_step_flex(&mut fused, p_fused, grad.clone(), c);
+            m = m.mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
+            v = v.mul_scalar(beta2).add(grad.square().mul_scalar(1.0 - beta2));
+            let denom = v.clone().sqrt().div_scalar(bc2.sqrt()).add_scalar(eps);
+            p_ops = p_ops.sub(m.clone().div(denom).mul_scalar(lr / bc1));
+            for (name, a, b) in [("param", &p_fused, &p_ops), ("m", &fused.m, &m), ("v", &fused.v, &v)] {
+                let (a, b): (Vec<f32>, Vec<f32>) = (a.to_data().try_to_vec().unwrap(), b.to_data().try_to_vec().unwrap());
+                assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "step {t}: {name} differs");
+            }
+        }
     }
 }
