@@ -13,8 +13,9 @@
 //! [`MaskSpec`] parses and prints those strings; [`mask_source_from_spec`] builds the source.
 //! [`iou_report`] measures any source against ground truth on recorded episodes and
 //! [`format_iou_table`] prints the result beside the paper's table ([`PAPER_VLM_IOU`]).
-//! [`SyntheticEpisodes`] generates moving-blob episodes for tests and for calibrating the VLM-like
-//! presets while no env rollouts are at hand.
+//! [`SyntheticEpisodes`] generates moving-blob episodes for this crate's tests (cde-core has no
+//! envs); the shipped VLM-like presets are fitted on real env rollouts (`cargo xtask iou
+//! --calibrate`, held out in cde-envs' `it::vlm_presets`).
 //!
 //! ```
 //! use cde_core::{Mask, Image, MaskSource, TaskSpec, mask_source_from_spec};

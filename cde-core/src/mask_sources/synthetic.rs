@@ -1,7 +1,8 @@
 //! Synthetic wrist-camera episodes: a target part on its host with look-alike neighbours, filmed
-//! by a camera that pans and approaches. Used to test mask sources and to calibrate the VLM-like
-//! presets while no env rollouts are at hand; [`iou_report`](super::iou_report) and
-//! [`calibrate_vlm_severity`](super::calibrate_vlm_severity) take env rollouts the same way.
+//! by a camera that pans and approaches. Used to test mask sources inside cde-core, which has no
+//! envs; the VLM-like presets themselves are fitted on env rollouts (`cargo xtask iou
+//! --calibrate`), which [`iou_report`](super::iou_report) and
+//! [`calibrate_vlm_severity`](super::calibrate_vlm_severity) take the same way.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
