@@ -162,15 +162,7 @@ impl ModuleMapper for StepMapper<'_> {
         let bias_correction1 = 1.0 - beta1.powi(t);
         let bias_correction2 = 1.0 - beta2.powi(t);
         let mut updated = if value.device() == Device::flex() {
-            let constants = StepConstants {
-                beta1: beta1 as f32,
-                one_minus_beta1: (1.0 - beta1) as f32,
-                beta2: beta2 as f32,
-                one_minus_beta2: (1.0 - beta2) as f32,
-                sqrt_bias_correction2: bias_correction2.sqrt() as f32,
-                eps: eps as f32,
-                step_size: (lr / bias_correction1) as f32,
-            };
+            let constants = StepConstants::new(self.config, bias_correction1, bias_correction2);
             fused_step_flex(moments, value.reshape([n]), grad, constants).reshape(dims)
         } else {
             moments.m = moments.m.clone().mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
@@ -199,6 +191,21 @@ struct StepConstants {
     sqrt_bias_correction2: f32,
     eps: f32,
     step_size: f32,
+}
+
+impl StepConstants {
+    fn new(config: AdamConfig, bias_correction1: f64, bias_correction2: f64) -> StepConstants {
+        let AdamConfig { lr, beta1, beta2, eps } = config;
+        StepConstants {
+            beta1: beta1 as f32,
+            one_minus_beta1: (1.0 - beta1) as f32,
+            beta2: beta2 as f32,
+            one_minus_beta2: (1.0 - beta2) as f32,
+            sqrt_bias_correction2: bias_correction2.sqrt() as f32,
+            eps: eps as f32,
+            step_size: (lr / bias_correction1) as f32,
+        }
+    }
 }
 
 /// The Adam step on the flex device as one pass over the parameter, both moments and the
@@ -283,23 +290,15 @@ mod tests {
             let values: Vec<f32> = (0..n).map(|i| (((i + salt) * 2654435761usize) >> 16 & 0xffff) as f32 / 32768.0 - 1.0).collect();
             Tensor::<1>::from_data(TensorData::new(values, [n]), &device)
         };
-        let (beta1, beta2, eps, lr) = (0.9f64, 0.999f64, 1e-8f64, 1e-4f64);
+        let config = AdamConfig::new(1e-4, 1e-8);
+        let AdamConfig { lr, beta1, beta2, eps } = config;
         let mut fused = Moments { step: 0, m: Tensor::zeros([n], &device), v: Tensor::zeros([n], &device) };
         let (mut m, mut v) = (Tensor::<1>::zeros([n], &device), Tensor::<1>::zeros([n], &device));
         let (mut p_fused, mut p_ops) = (tensor(0), tensor(0));
         for t in 1..=3 {
             let grad = tensor(t);
             let (bc1, bc2) = (1.0 - beta1.powi(t as i32), 1.0 - beta2.powi(t as i32));
-            let c = StepConstants {
-                beta1: beta1 as f32,
-                one_minus_beta1: (1.0 - beta1) as f32,
-                beta2: beta2 as f32,
-                one_minus_beta2: (1.0 - beta2) as f32,
-                sqrt_bias_correction2: bc2.sqrt() as f32,
-                eps: eps as f32,
-                step_size: (lr / bc1) as f32,
-            };
-            p_fused = fused_step_flex(&mut fused, p_fused, grad.clone(), c);
+            p_fused = fused_step_flex(&mut fused, p_fused, grad.clone(), StepConstants::new(config, bc1, bc2));
             m = m.mul_scalar(beta1).add(grad.clone().mul_scalar(1.0 - beta1));
             v = v.mul_scalar(beta2).add(grad.square().mul_scalar(1.0 - beta2));
             let denom = v.clone().sqrt().div_scalar(bc2.sqrt()).add_scalar(eps);
