@@ -41,8 +41,8 @@ enum Activations {
     /// Every device but flex: the detached hidden map (a leaf that requires its gradient) and
     /// the logits of the graph that starts at it.
     Graph { hidden: Tensor<4>, logits: Tensor<4> },
-    /// flex: every transposed conv's input and the last one's output as plain floats, the
-    /// adjoint conv geometry of each, and the logits' shape.
+    /// flex: every transposed conv's input (the hidden map, then each ReLU output) as plain
+    /// floats, the adjoint conv geometry of each, and the logits' shape.
     Cpu { values: Vec<Vec<f32>>, geometries: Vec<ConvGeometry>, dims: [usize; 4] },
 }
 
@@ -65,7 +65,8 @@ impl MaskDecoder {
             }
             let last = geometries.last().expect("the decoder has transposed convs");
             let dims = [batch, concepts, last.in_h, last.in_w];
-            let logits = Tensor::from_data(TensorData::new(values.last().expect("pushed above").clone(), dims), &device);
+            // The last layer has no ReLU, so its output is not needed for the backward.
+            let logits = Tensor::from_data(TensorData::new(values.pop().expect("pushed above"), dims), &device);
             return (logits, DecoderTape { activations: Activations::Cpu { values, geometries, dims } });
         }
         let hidden = hidden.detach().require_grad();
