@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use crate::params::HostTensor;
@@ -161,7 +161,7 @@ impl ModuleMapper for StepMapper<'_> {
         let t = moments.step as i32;
         let bias_correction1 = 1.0 - beta1.powi(t);
         let bias_correction2 = 1.0 - beta2.powi(t);
-        let mut updated = if value.device() == Device::flex() {
+        let mut updated = if crate::device::on_flex(&value.device()) {
             let constants = StepConstants::new(self.config, bias_correction1, bias_correction2);
             fused_step_flex(moments, value.reshape([n]), grad, constants).reshape(dims)
         } else {

@@ -170,7 +170,7 @@ impl MaskDecoderConfig {
 /// Reconstructs one concept's mask (as logits) from its c+; shared by all concepts.
 #[derive(Module, Debug)]
 pub struct MaskDecoder {
-    pub(crate) fc: Linear,
+    fc: Linear,
     pub(crate) deconvs: Vec<ConvTranspose2d>,
     #[module(skip)]
     num_filters: usize,
@@ -263,13 +263,11 @@ pub fn gate_from_logits(logits: Tensor<4>, threshold: f64, eps: u32) -> Tensor<2
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::values;
     use burn::tensor::{Device, TensorData};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec().unwrap()
-    }
 
     fn head(negative: bool, kind: ConceptHeadKind, device: &Device) -> ConceptHead {
         let mut rng = ChaCha8Rng::seed_from_u64(1);

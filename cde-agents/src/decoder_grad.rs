@@ -24,10 +24,11 @@
 
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 
 use crate::cde::MaskDecoder;
 use crate::cpu_conv::{self, ConvGeometry};
+use crate::device::on_flex;
 use crate::encoder_grad::floats;
 
 /// What [`MaskDecoder::deconvs_backward`] needs from [`MaskDecoder::deconvs_taped`].
@@ -55,18 +56,10 @@ impl MaskDecoder {
         let batch = samples / concepts;
         if let Some(geometries) = self.cpu_geometries(side) {
             let device = hidden.device().without_autodiff();
-            let mut values = vec![floats(hidden.inner().into_data())];
-            for (deconv, (index, &geometry)) in self.deconvs.iter().zip(geometries.iter().enumerate()) {
-                let weight = floats(deconv.weight.val().inner().into_data());
-                let bias = deconv.bias.as_ref().map(|b| floats(b.val().inner().into_data()));
-                let relu = index + 1 < geometries.len();
-                let y = cpu_conv::transposed_forward(geometry, &values[index], &weight, bias.as_deref(), relu);
-                values.push(y);
-            }
+            let (logits, values) = self.deconvs_cpu(&geometries, floats(hidden.inner().into_data()), true);
             let last = geometries.last().expect("the decoder has transposed convs");
             let dims = [batch, concepts, last.in_h, last.in_w];
-            // The last layer has no ReLU, so its output is not needed for the backward.
-            let logits = Tensor::from_data(TensorData::new(values.pop().expect("pushed above"), dims), &device);
+            let logits = Tensor::from_data(TensorData::new(logits, dims), &device);
             return (logits, DecoderTape { activations: Activations::Cpu { values, geometries, dims } });
         }
         let hidden = hidden.detach().require_grad();
@@ -146,22 +139,34 @@ impl MaskDecoder {
         }
         let [samples, _, side, _] = hidden.dims();
         let geometries = self.cpu_geometries(side)?;
-        let mut x = floats(hidden.clone().into_data());
-        for (index, (deconv, &geometry)) in self.deconvs.iter().zip(&geometries).enumerate() {
-            let weight = floats(deconv.weight.val().into_data());
-            let bias = deconv.bias.as_ref().map(|b| floats(b.val().into_data()));
-            x = cpu_conv::transposed_forward(geometry, &x, &weight, bias.as_deref(), index + 1 < geometries.len());
-        }
+        let (logits, _) = self.deconvs_cpu(&geometries, floats(hidden.clone().into_data()), false);
         let last = geometries.last()?;
-        Some(Tensor::from_data(TensorData::new(x, [samples, last.c_in, last.in_h, last.in_w]), &hidden.device()))
+        Some(Tensor::from_data(TensorData::new(logits, [samples, last.c_in, last.in_h, last.in_w]), &hidden.device()))
+    }
+
+    /// The flex forward of the transposed convs from the hidden map's floats: the logits, and
+    /// (when `keep`) every transposed conv's input, which is what the backward reads (the last
+    /// layer has no ReLU, so its output is not kept).
+    fn deconvs_cpu(&self, geometries: &[ConvGeometry], hidden: Vec<f32>, keep: bool) -> (Vec<f32>, Vec<Vec<f32>>) {
+        let mut kept = Vec::with_capacity(if keep { geometries.len() } else { 0 });
+        let mut x = hidden;
+        for (index, (deconv, &geometry)) in self.deconvs.iter().zip(geometries).enumerate() {
+            let weight = floats(deconv.weight.val().inner().into_data());
+            let bias = deconv.bias.as_ref().map(|b| floats(b.val().inner().into_data()));
+            let y = cpu_conv::transposed_forward(geometry, &x, &weight, bias.as_deref(), index + 1 < geometries.len());
+            if keep {
+                kept.push(x);
+            }
+            x = y;
+        }
+        (x, kept)
     }
 
     /// Each transposed conv as the adjoint of a conv geometry when the weights live on the flex
     /// device and every layer is one `cpu_conv` handles (no padding, dilation or groups, square
     /// kernel and stride, output padding below the stride); `None` sends the caller to Burn.
     fn cpu_geometries(&self, mut side: usize) -> Option<Vec<ConvGeometry>> {
-        let device = self.deconvs.first()?.weight.val().device().without_autodiff();
-        if device != Device::flex() {
+        if !on_flex(&self.deconvs.first()?.weight.val().device()) {
             return None;
         }
         let mut geometries = Vec::with_capacity(self.deconvs.len());
@@ -185,21 +190,11 @@ impl MaskDecoder {
 
 #[cfg(test)]
 mod tests {
-    use burn::module::{Module, ModuleVisitor, Param, ParamId};
+    use burn::module::Module;
+    use burn::tensor::Device;
 
     use super::*;
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec().unwrap()
-    }
-
-    struct ParamIds(Vec<(ParamId, usize)>);
-
-    impl ModuleVisitor for ParamIds {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.0.push((param.id, D));
-        }
-    }
+    use crate::test_support::{assert_close_scaled, assert_gradients_match, values};
 
     /// The taped transposed convs and their hand-written backward equal Burn's autodiff through
     /// the whole decoder (the gradient at c+ included), on flex (`cpu_conv`) and on wgpu (the
@@ -242,24 +237,8 @@ mod tests {
                 all
             };
 
-            let close = |name: &str, e: Vec<f32>, g: Vec<f32>| {
-                let scale = e.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
-                for (a, b) in e.iter().zip(&g) {
-                    assert!((a - b).abs() <= 1e-4 * scale, "{plain:?}, {name}: autodiff {a} vs hand-written {b}");
-                }
-            };
-            close("c+", expected_c_plus, got_c_plus);
-            let mut ids = ParamIds(Vec::new());
-            decoder.visit(&mut ids);
-            for (id, dims) in ids.0 {
-                let (e, g) = match dims {
-                    4 => (values(expected.remove::<4>(id).unwrap()), values(got.remove::<4>(id).unwrap())),
-                    2 => (values(expected.remove::<2>(id).unwrap()), values(got.remove::<2>(id).unwrap())),
-                    _ => (values(expected.remove::<1>(id).unwrap()), values(got.remove::<1>(id).unwrap())),
-                };
-                close(&format!("{dims}-d parameter"), e, g);
-            }
-            assert!(got.is_empty() && expected.is_empty(), "{plain:?}: a parameter gradient is missing or extra");
+            assert_close_scaled(&format!("{plain:?}, c+"), &expected_c_plus, &got_c_plus);
+            assert_gradients_match(&format!("{plain:?}"), &decoder, &mut expected, &mut got);
         }
     }
 }

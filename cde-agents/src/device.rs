@@ -37,6 +37,12 @@ pub fn burn_device(kind: DeviceKind) -> Result<Device> {
     }
 }
 
+/// Whether `device` is flex, with or without autodiff: where cde-agents runs its own CPU kernels
+/// (`cpu_conv`, the fused Adam step) instead of Burn's tensor ops.
+pub(crate) fn on_flex(device: &Device) -> bool {
+    device.clone().without_autodiff() == Device::flex()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

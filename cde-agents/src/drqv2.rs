@@ -40,6 +40,10 @@ pub struct Encoder {
     pub(crate) convs: Vec<Conv2d>,
 }
 
+/// Pixels `0..=255` become `x / PIXEL_SCALE - PIXEL_SHIFT` (DrQ-v2's `obs / 255.0 - 0.5`).
+const PIXEL_SCALE: f64 = 255.0;
+const PIXEL_SHIFT: f64 = 0.5;
+
 impl Encoder {
     /// A freshly initialised encoder on `device` (add autodiff to the device to train it), its
     /// weights drawn from `seed`: what the benchmarks time.
@@ -48,7 +52,8 @@ impl Encoder {
         config.init(&mut LayerInit { rng: &mut rng, device })
     }
 
-    /// Raw pixels to features; the only place pixels are normalised (`x / 255 - 0.5`).
+    /// Raw pixels to features; the only place pixels are normalised (`x / 255 - 0.5`, by
+    /// [`Encoder::normalise`] or its in-place twin on the flex path).
     ///
     /// # Shapes
     /// - `obs`: `[B, C_in, H, W]`, values 0..=255
@@ -72,7 +77,14 @@ impl Encoder {
     }
 
     pub(crate) fn normalise(obs: Tensor<4>) -> Tensor<4> {
-        obs.div_scalar(255.0).sub_scalar(0.5)
+        obs.div_scalar(PIXEL_SCALE).sub_scalar(PIXEL_SHIFT)
+    }
+
+    /// [`Encoder::normalise`] in place on plain floats (the flex path, `encoder_grad.rs`): the same
+    /// f32 operations in the same order.
+    pub(crate) fn normalise_in_place(pixels: &mut [f32]) {
+        let (scale, shift) = (PIXEL_SCALE as f32, PIXEL_SHIFT as f32);
+        pixels.iter_mut().for_each(|v| *v = *v / scale - shift);
     }
 }
 
@@ -295,6 +307,7 @@ pub fn normal_log_prob_and_entropy(mu: &[f32], action: &[f32], std: f64, action_
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::values;
     use burn::tensor::{Device, TensorData};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -303,9 +316,6 @@ mod tests {
         Tensor::from_data(TensorData::new(values, [rows, cols]), device)
     }
 
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec().unwrap()
-    }
 
     #[test]
     fn full_size_encoder_and_heads_have_drqv2_shapes() {

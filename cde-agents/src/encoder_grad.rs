@@ -28,9 +28,10 @@ use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
 use burn::tensor::module::conv_transpose2d;
 use burn::tensor::ops::{ConvTransposeOptions, PadMode};
-use burn::tensor::{Device, Slice, Tensor, TensorData};
+use burn::tensor::{Slice, Tensor, TensorData};
 
 use crate::cpu_conv::{self, ConvGeometry};
+use crate::device::on_flex;
 use crate::drqv2::Encoder;
 
 /// What [`Encoder::backward`] needs from the forward pass: the input of every conv and the output
@@ -46,7 +47,7 @@ enum Activations {
     /// Burn tensors (every device but flex).
     Tensors(Vec<Tensor<4>>),
     /// Plain `[B, C, H, W]` floats for `cpu_conv` (flex), with each conv's geometry.
-    Cpu { values: Vec<Vec<f32>>, geometries: Vec<ConvGeometry>, batch: usize },
+    Cpu { values: Vec<Vec<f32>>, geometries: Vec<ConvGeometry> },
 }
 
 impl Encoder {
@@ -56,8 +57,7 @@ impl Encoder {
     pub fn forward_taped(&self, obs: Tensor<4>) -> (Tensor<2>, EncoderTape) {
         if let Some(geometries) = self.cpu_geometries(obs.dims()) {
             let (output, values) = self.forward_cpu(obs, &geometries, true);
-            let activations = Activations::Cpu { values, geometries, batch: output.dims()[0] };
-            return (output, EncoderTape { activations });
+            return (output, EncoderTape { activations: Activations::Cpu { values, geometries } });
         }
         let encoder = self.valid();
         let mut x = Encoder::normalise(obs.inner());
@@ -77,15 +77,14 @@ impl Encoder {
     pub fn backward(&self, tape: EncoderTape, grad_output: Tensor<2>) -> GradientsParams {
         match tape.activations {
             Activations::Tensors(activations) => self.backward_tensors(activations, grad_output),
-            Activations::Cpu { values, geometries, batch } => self.backward_cpu(values, &geometries, batch, grad_output),
+            Activations::Cpu { values, geometries } => self.backward_cpu(values, &geometries, grad_output),
         }
     }
 
     /// The geometry of every conv when the weights live on the flex device and every conv is one
     /// `cpu_conv` handles; `None` sends the caller to Burn's tensor ops.
     fn cpu_geometries(&self, [_, channels, mut height, mut width]: [usize; 4]) -> Option<Vec<ConvGeometry>> {
-        let device = self.convs.first()?.weight.val().device().without_autodiff();
-        if device != Device::flex() {
+        if !on_flex(&self.convs.first()?.weight.val().device()) {
             return None;
         }
         let mut c_in = channels;
@@ -109,7 +108,7 @@ impl Encoder {
         let batch = obs.dims()[0];
         let device = obs.device().without_autodiff();
         let mut x: Vec<f32> = floats(obs.inner().into_data());
-        x.iter_mut().for_each(|v| *v = *v / 255.0 - 0.5);
+        Encoder::normalise_in_place(&mut x);
         let mut kept = Vec::with_capacity(if keep { geometries.len() + 1 } else { 0 });
         for (conv, &geometry) in self.convs.iter().zip(geometries) {
             let weight = floats(conv.weight.val().inner().into_data());
@@ -127,7 +126,7 @@ impl Encoder {
         (Tensor::from_data(TensorData::new(x, [batch, repr_dim]), &device), kept)
     }
 
-    fn backward_cpu(&self, activations: Vec<Vec<f32>>, geometries: &[ConvGeometry], batch: usize, grad_output: Tensor<2>) -> GradientsParams {
+    fn backward_cpu(&self, activations: Vec<Vec<f32>>, geometries: &[ConvGeometry], grad_output: Tensor<2>) -> GradientsParams {
         let mut grads = GradientsParams::new();
         let mut grad = floats(grad_output.inner().into_data());
         for (index, conv) in self.convs.iter().enumerate().rev() {
@@ -136,7 +135,6 @@ impl Encoder {
             let weight = floats(conv.weight.val().inner().into_data());
             let (d_weight, d_bias, d_input) =
                 cpu_conv::backward_relu(geometry, &activations[index], &activations[index + 1], &grad, &weight, index > 0);
-            debug_assert_eq!(activations[index].len(), batch * geometry.in_len());
             let weight_dims: [usize; 4] = conv.weight.dims();
             grads.register(conv.weight.id, Tensor::<4>::from_data(TensorData::new(d_weight, weight_dims), &device));
             if let Some(bias) = &conv.bias {
@@ -256,12 +254,11 @@ fn weight_gradient_im2col(input: &Tensor<4>, grad: &Tensor<4>, kernel: [usize; 2
 
 #[cfg(test)]
 mod tests {
+    use burn::tensor::Device;
+
     use super::*;
     use crate::drqv2::EncoderConfig;
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec().unwrap()
-    }
+    use crate::test_support::{assert_gradients_match, values};
 
     /// The hand-written backward equals Burn's autodiff on a small encoder with DrQ-v2's layer
     /// pattern (stride-2 first conv, odd sizes, so output padding is exercised), for a loss that
@@ -301,26 +298,6 @@ mod tests {
         }
         let mut got = encoder.backward(tape, weights.clone());
         assert_eq!(got.len(), expected.len());
-
-        let mut ids = Vec::new();
-        encoder.visit(&mut ParamIds(&mut ids));
-        for (id, dims) in ids {
-            let (e, g) = match dims {
-                4 => (values(expected.remove::<4>(id).unwrap()), values(got.remove::<4>(id).unwrap())),
-                _ => (values(expected.remove::<1>(id).unwrap()), values(got.remove::<1>(id).unwrap())),
-            };
-            let scale = e.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
-            for (a, b) in e.iter().zip(&g) {
-                assert!((a - b).abs() <= 1e-4 * scale, "{plain:?}, {dims}-d parameter: autodiff {a} vs hand-written {b}");
-            }
-        }
-    }
-
-    struct ParamIds<'a>(&'a mut Vec<(burn::module::ParamId, usize)>);
-
-    impl burn::module::ModuleVisitor for ParamIds<'_> {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            self.0.push((param.id, D));
-        }
+        assert_gradients_match(&format!("{plain:?}"), &encoder, &mut expected, &mut got);
     }
 }

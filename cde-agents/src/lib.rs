@@ -48,6 +48,8 @@ mod metrics;
 mod params;
 mod record;
 mod rng;
+#[cfg(test)]
+mod test_support;
 
 /// The Burn this crate is built on, for exploration methods written outside it.
 pub use burn;
