@@ -191,20 +191,16 @@ impl MaskDecoder {
 #[cfg(test)]
 mod tests {
     use burn::module::Module;
-    use burn::tensor::Device;
 
     use super::*;
-    use crate::test_support::{assert_close_scaled, assert_gradients_match, values};
+    use crate::test_support::{assert_close_scaled, assert_gradients_match, devices_under_test, values};
 
     /// The taped transposed convs and their hand-written backward equal Burn's autodiff through
     /// the whole decoder (the gradient at c+ included), on flex (`cpu_conv`) and on wgpu (the
     /// decoder's own graph), and the inference forward gives the same logits.
     #[test]
     fn matches_autodiff() {
-        let mut devices = vec![Device::flex()];
-        #[cfg(feature = "wgpu")]
-        devices.push(crate::burn_device(cde_core::DeviceKind::Wgpu).unwrap());
-        for plain in devices {
+        for plain in devices_under_test() {
             let device = plain.clone().autodiff();
             let (batch, concepts, m, size) = (3, 2, 4, 21);
             let decoder = MaskDecoder::new(m, 5, size, &device, 9).unwrap();

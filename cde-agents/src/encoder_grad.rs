@@ -258,7 +258,7 @@ mod tests {
 
     use super::*;
     use crate::drqv2::EncoderConfig;
-    use crate::test_support::{assert_gradients_match, values};
+    use crate::test_support::{assert_gradients_match, devices_under_test, values};
 
     /// The hand-written backward equals Burn's autodiff on a small encoder with DrQ-v2's layer
     /// pattern (stride-2 first conv, odd sizes, so output padding is exercised), for a loss that
@@ -266,10 +266,7 @@ mod tests {
     /// (Burn's tensor ops).
     #[test]
     fn matches_autodiff() {
-        let mut devices = vec![Device::flex()];
-        #[cfg(feature = "wgpu")]
-        devices.push(crate::burn_device(cde_core::DeviceKind::Wgpu).unwrap());
-        for device in devices {
+        for device in devices_under_test() {
             check_against_autodiff(device);
         }
     }

@@ -3,7 +3,16 @@
 
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor};
+
+/// The devices the two implementations of the conv kernels run on: flex (cde-agents' own CPU
+/// kernels) and, with the `wgpu` feature, wgpu (Burn's tensor ops; lavapipe in CI).
+pub(crate) fn devices_under_test() -> Vec<Device> {
+    let mut devices = vec![Device::flex()];
+    #[cfg(feature = "wgpu")]
+    devices.push(crate::burn_device(cde_core::DeviceKind::Wgpu).unwrap());
+    devices
+}
 
 /// A float tensor's values on the host.
 pub(crate) fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
