@@ -54,8 +54,8 @@ fn encoder(c: &mut Criterion<Clock>) {
     group.finish();
 }
 
-/// Where the encoder's time goes: each distinct conv on its own, forward + backward (weight and
-/// input gradients) at batch 256, to locate flex's conv backward cost.
+/// Burn's own conv per distinct layer, forward + backward (weight and input gradients) at batch
+/// 256: what the wgpu device runs, and on flex the baseline cde-agents' `cpu_conv` replaced.
 fn conv_layers(c: &mut Criterion<Clock>) {
     use cde_agents::burn::nn::PaddingConfig2d;
     use cde_agents::burn::nn::conv::Conv2dConfig;

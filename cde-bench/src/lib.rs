@@ -1,15 +1,16 @@
 //! Criterion benchmarks of CDE-rs (`benches/`): replay sampling, rendering, env steps, the
 //! encoder, the intrinsic rewards and full agent updates. This library holds what the benchmarks
-//! share: the clock.
+//! share: the clock, the device choice and the allocator.
 //!
 //! The Python references in `shared/peers` report time per *CPU-second* of the process (all
 //! threads), because the project machines are shared and wall-clock time depends on whatever else
 //! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
 //! update) measure the same thing; the default is criterion's wall clock.
 
-/// Every benchmark links this crate, so they all measure with the allocator `cargo xtask` trains
-/// with (see its `main.rs`): glibc's malloc would unmap and re-fault every tensor above 32 MiB.
-/// [`criterion`] also turns mimalloc's purging off, as xtask does.
+/// The benchmarks that use this crate (encoder, update, rewards) measure with the allocator
+/// `cargo xtask` trains with (see its `main.rs`): glibc's malloc would unmap and re-fault every
+/// tensor above 32 MiB. [`criterion`] also turns mimalloc's purging off, as xtask does. (The
+/// render, replay and env-step benchmarks do not link it and keep the system allocator.)
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
