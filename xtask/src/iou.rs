@@ -9,12 +9,12 @@
 
 use std::fmt::Write as _;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use cde_core::{TaskSpec, VlmCalibration, VlmPreset, calibrate_vlm_severity};
 use cde_render::Renderer;
+use rayon::prelude::*;
 
 /// Measures the mask source `spec` on every task in `tasks` and prints the table.
 pub fn run(tasks: &[String], spec: &str, episodes: u32, steps: u32, seed: u64) -> Result<String> {
@@ -35,31 +35,14 @@ pub fn run(tasks: &[String], spec: &str, episodes: u32, steps: u32, seed: u64) -
 
 /// Fits each task's VLM-like severity to the paper's IoU on `episodes` scripted and as many
 /// random-action rollouts of `steps` steps from rollout seed `seed`, each replayed `draws` times,
-/// and returns the table of fitted severities (tasks run on one thread each, as many at once as
-/// there are cores).
+/// and returns the table of fitted severities (tasks in parallel on rayon's pool, one per core).
 pub fn calibrate(tasks: &[String], episodes: u32, steps: u32, seed: u64, draws: u32) -> Result<String> {
     let presets = tasks.iter().map(|id| VlmPreset::for_task(id)).collect::<cde_core::Result<Vec<_>>>()?;
     let renderer = crate::train::renderer(84)?;
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, presets.len().max(1));
-    let next = AtomicUsize::new(0);
-    let mut results: Vec<(usize, Result<(VlmCalibration, f64)>)> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut done = Vec::new();
-                    loop {
-                        let index = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(preset) = presets.get(index) else { return done };
-                        done.push((index, fit_preset(renderer.clone(), preset, episodes, steps, seed, draws)));
-                    }
-                })
-            })
-            .collect();
-        workers.into_iter().flat_map(|worker| worker.join().expect("a calibration thread panicked")).collect()
-    });
-    results.sort_by_key(|(index, _)| *index);
+    let results: Vec<Result<(VlmCalibration, f64)>> =
+        presets.par_iter().map(|preset| fit_preset(renderer.clone(), preset, episodes, steps, seed, draws)).collect();
     let mut fits = Vec::new();
-    for ((_, result), preset) in results.into_iter().zip(&presets) {
+    for (result, preset) in results.into_iter().zip(&presets) {
         fits.push((preset, result?));
     }
     let mut out = format!(
