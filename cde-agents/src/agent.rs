@@ -40,6 +40,15 @@ struct ConceptModel {
     decoder: MaskDecoder,
 }
 
+/// CDE's reconstruction term of one critic update: the mean BCE (no autodiff, for the metrics),
+/// the surrogate that carries β·L_recons into the graph at the decoder's hidden map, and the
+/// transposed convs' hand-written gradients (`decoder_grad.rs`).
+struct ReconTerms {
+    loss: Tensor<1>,
+    surrogate: Tensor<1>,
+    deconv_grads: GradientsParams,
+}
+
 /// Where the gate p comes from in one forward pass.
 enum Gate<'a> {
     /// Given masks of the newest frame `[N, C, H, W]` (0/1 bytes).
@@ -629,8 +638,7 @@ impl Agent {
         // is computed by hand from this leaf's gradient (encoder_grad.rs: much faster on the CPU).
         let (repr, encoder_tape) = self.encoder.forward_taped(obs.clone());
         let repr = Tensor::from_inner(repr).require_grad();
-        let mut recon_loss = None;
-        let mut recon_backward = None;
+        let mut recon = None;
         let mut reconstruction = None;
         let mut visible = None;
         let concept = match &self.concept {
@@ -647,11 +655,14 @@ impl Agent {
                 let per_sample = cde::bce_per_sample(logits.clone(), target.clone());
                 let grad_logits = cde::bce_gradient(logits, target).mul_scalar(self.config.cde.beta);
                 let (deconv_grads, grad_hidden) = model.decoder.deconvs_backward(tape, grad_logits);
-                recon_backward = Some((hidden.mul(Tensor::from_inner(grad_hidden)).sum(), deconv_grads));
                 let gate = self.train_gate(&masks, &batch.obs_clean_counts);
                 let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
                 visible = Some(p.clone().mean());
-                recon_loss = Some(per_sample.clone().mean());
+                recon = Some(ReconTerms {
+                    loss: per_sample.clone().mean(),
+                    surrogate: hidden.mul(Tensor::from_inner(grad_hidden)).sum(),
+                    deconv_grads,
+                });
                 reconstruction = Some(ReconstructionLoss { obs: per_sample, next_obs: None });
                 Some(cde::mix(&embeddings, Tensor::from_inner(p)))
             }
@@ -734,13 +745,13 @@ impl Agent {
         let (q1, q2) = self.critic.forward(&features, action);
         let critic_loss = drqv2::critic_loss(q1.clone(), q2.clone(), Tensor::from_inner(target_q.clone()));
         // What is back-propagated (the surrogate stands for β·L_recons) and what is reported.
-        let (mut total, mut reported_total) = match (&recon_backward, &recon_loss) {
-            (Some((surrogate, _)), Some(recon)) => {
+        let (mut total, mut reported_total) = match &recon {
+            Some(terms) => {
                 let alpha = self.config.cde.alpha;
-                let reported = critic_loss.clone().detach().inner().mul_scalar(alpha).add(recon.clone().mul_scalar(self.config.cde.beta));
-                (critic_loss.clone().mul_scalar(alpha).add(surrogate.clone()), reported)
+                let reported = critic_loss.clone().detach().inner().mul_scalar(alpha).add(terms.loss.clone().mul_scalar(self.config.cde.beta));
+                (critic_loss.clone().mul_scalar(alpha).add(terms.surrogate.clone()), reported)
             }
-            _ => (critic_loss.clone(), critic_loss.clone().detach().inner()),
+            None => (critic_loss.clone(), critic_loss.clone().detach().inner()),
         };
         for loss in auxiliary {
             reported_total = reported_total.add(loss.clone().detach().inner());
@@ -755,8 +766,8 @@ impl Agent {
             let mut head_grads = GradientsParams::from_module(&mut grads, &model.head);
             model.head = self.encoder_opt.step("concept_head", model.head.clone(), &mut head_grads);
             let mut decoder_grads = GradientsParams::from_module(&mut grads, &model.decoder);
-            if let Some((_, deconv_grads)) = recon_backward {
-                model.decoder.move_deconv_gradients(deconv_grads, &mut decoder_grads);
+            if let Some(terms) = recon.as_mut() {
+                model.decoder.move_deconv_gradients(std::mem::take(&mut terms.deconv_grads), &mut decoder_grads);
             }
             model.decoder = self.decoder_opt.step("decoder", model.decoder.clone(), &mut decoder_grads);
         }
@@ -777,7 +788,7 @@ impl Agent {
         if let Some(r) = intrinsic {
             metrics.push((names::INTRINSIC_REWARD.to_owned(), r.mean()));
         }
-        if let Some(recon) = recon_loss {
+        if let Some(recon) = recon.map(|terms| terms.loss) {
             metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(recon)));
             metrics.push((names::CDE_TOTAL_LOSS.to_owned(), reported_total));
         }
