@@ -122,8 +122,11 @@ fn random_batch(config: &AgentConfig, batch_size: usize, seed: u64) -> cde_core:
         next_obs_masks: Vec::new(),
         obs_clean_counts: Vec::new(),
         next_obs_clean_counts: Vec::new(),
+        obs_given_counts: Vec::new(),
+        next_obs_given_counts: Vec::new(),
         action: (0..batch_size * config.action_dim).map(|_| (next() % 2000) as f32 / 1000.0 - 1.0).collect(),
         reward: (0..batch_size).map(|_| (next() % 100) as f32 / 100.0).collect(),
+        intrinsic_reward: vec![0.0; batch_size],
         discount: vec![0.99f32.powi(3); batch_size],
         ee_pos: vec![0.0; batch_size * 3],
     }

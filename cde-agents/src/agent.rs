@@ -14,11 +14,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig};
 use crate::cde::{self, ConceptEmbeddings, ConceptHead, ConceptHeadConfig, MaskDecoder, MaskDecoderConfig};
-use crate::config::{AgentConfig, ConceptInput, GateSource, encoder_sizes};
+use crate::config::{AgentConfig, ConceptInput, GateSource, IntrinsicTiming, encoder_sizes};
 use crate::drqv2::{self, Actor, Critic, Encoder, EncoderConfig, Features, HeadConfig};
 use crate::error::{Error, Result};
 use crate::exploration::{
-    Drnd, Exploration, ExplorationInput, PixelReward, ReconstructionLoss, ReconstructionReward,
+    CollectionInput, Drnd, Exploration, ExplorationInput, PixelReward, ReconstructionLoss, ReconstructionReward,
 };
 use crate::init::LayerInit;
 use crate::metrics::{Metrics, names};
@@ -51,12 +51,26 @@ struct ReconTerms {
 
 /// Where the gate p comes from in one forward pass.
 enum Gate<'a> {
-    /// Given masks of the newest frame `[N, C, H, W]` (0/1 bytes).
-    Given(&'a [u8]),
-    /// Clean (ground-truth) pixel counts of the newest frame `[N, C]`.
-    Clean(&'a [u32]),
+    /// Pixel counts of the newest frame's masks `[N, C]`: of the given masks (`given`), counted
+    /// on the unshifted frame, or of the ground truth (`clean`).
+    Counts(&'a [u32]),
     /// The decoder's own prediction.
     Predicted,
+}
+
+/// The last inference forward pass of the encoder (and concept head), kept so that acting on the
+/// observation whose collection-time reward was just computed encodes it once: Algorithm 1
+/// encodes o_{t+1} for the reward, and the policy acts on the same o_{t+1}. Valid while no
+/// update has changed the networks.
+struct Encoded {
+    num_updates: u64,
+    /// The observation bytes and, for RGBM, the mask bytes it was computed from.
+    obs: Vec<u8>,
+    masks: Vec<u8>,
+    /// The network input `[N, C_in, H, W]`.
+    input: Tensor<4>,
+    repr: Tensor<2>,
+    embeddings: Option<ConceptEmbeddings>,
 }
 
 /// A DrQ-v2 agent, with the CDE concept head, the RGBM input and the exploration methods its
@@ -101,6 +115,7 @@ pub struct Agent {
     explorations: Vec<Box<dyn Exploration>>,
     rng: ChaCha8Rng,
     num_updates: u64,
+    encoded: Option<Encoded>,
 }
 
 impl std::fmt::Debug for Agent {
@@ -252,6 +267,7 @@ impl Agent {
             explorations,
             rng: stream(seed, streams::NOISE),
             num_updates: 0,
+            encoded: None,
             device,
             train_device,
             config,
@@ -350,26 +366,23 @@ impl Agent {
         self.concept.is_some().then_some(if eval_mode { cde.gate_source_eval } else { cde.gate_source_train })
     }
 
-    /// The gate of one side of a replay batch in `update` (`cde.gate_source_train`): `masks` are
-    /// the newest frame's given masks `[B, C, H, W]`, `clean_counts` its clean counts `[B, C]`.
-    fn train_gate<'a>(&self, masks: &'a [u8], clean_counts: &'a [u32]) -> Gate<'a> {
+    /// The gate of one side of a replay batch in `update` (`cde.gate_source_train`):
+    /// `given_counts` are the pixel counts of the newest frame's given masks on the unshifted
+    /// frame `[B, C]` (as acting counts them), `clean_counts` its clean counts `[B, C]`.
+    fn train_gate<'a>(&self, given_counts: &'a [u32], clean_counts: &'a [u32]) -> Gate<'a> {
         match self.config.cde.gate_source_train {
-            GateSource::Given => Gate::Given(masks),
-            GateSource::Clean => Gate::Clean(clean_counts),
+            GateSource::Given => Gate::Counts(given_counts),
+            GateSource::Clean => Gate::Counts(clean_counts),
             GateSource::Predicted => Gate::Predicted,
         }
     }
 
-    /// p = 1[#pixels >= eps] as a `[N, C]` tensor on `device`: from given masks, from clean pixel
-    /// counts, or from the decoder's logits.
+    /// p = 1[#pixels >= eps] as a `[N, C]` tensor on `device`: from pixel counts, or from the
+    /// decoder's logits.
     fn gate(&self, gate: Gate<'_>, decoder: &MaskDecoder, embeddings: &ConceptEmbeddings, device: &Device) -> Tensor<2> {
         let [count, concepts, _] = embeddings.c_plus.dims();
         match gate {
-            Gate::Given(masks) => {
-                let p = cde::gate_from_counts(&plane_counts(masks, self.frame_pixels()), self.config.cde.eps);
-                upload(p, [count, concepts], device)
-            }
-            Gate::Clean(counts) => upload(cde::gate_from_counts(counts, self.config.cde.eps), [count, concepts], device),
+            Gate::Counts(counts) => upload(cde::gate_from_counts(counts, self.config.cde.eps), [count, concepts], device),
             Gate::Predicted => {
                 let logits = decoder.forward(embeddings.c_plus.clone().detach().inner());
                 cde::gate_from_logits(logits, self.config.cde.mask_threshold, self.config.cde.eps).to_device(device)
@@ -377,11 +390,35 @@ impl Agent {
         }
     }
 
+    /// The encoder's (and concept head's) inference pass on `count` observations, reusing the
+    /// last one when it saw the same input with the same networks ([`Encoded`]). `masks` are
+    /// the stacked given masks (read only as RGBM's input channels).
+    fn encode(&mut self, obs: &[u8], masks: Option<&[u8]>, count: usize) -> &Encoded {
+        let masks = if self.config.method.components().mask_input { masks.unwrap_or(&[]) } else { &[] };
+        let fresh = self.encoded.as_ref().is_some_and(|e| e.num_updates == self.num_updates && e.obs == obs && e.masks == masks);
+        if !fresh {
+            let size = self.config.image_size;
+            let input = self.network_input(obs, Some(masks), count);
+            let input = upload(input, [count, self.config.input_channels(), size, size], &self.device);
+            let repr = self.encoder.valid().forward(input.clone());
+            let embeddings = self.concept.as_ref().map(|model| model.head.valid().forward(repr.clone()));
+            self.encoded = Some(Encoded {
+                num_updates: self.num_updates,
+                obs: obs.to_vec(),
+                masks: masks.to_vec(),
+                input,
+                repr,
+                embeddings,
+            });
+        }
+        self.encoded.as_ref().expect("just filled")
+    }
+
     /// The policy's features of `count` observations, without gradient.
-    fn infer_features(&self, obs: Tensor<4>, gate: Gate<'_>) -> Features {
-        let repr = self.encoder.valid().forward(obs);
-        let concept = self.concept.as_ref().map(|model| {
-            let embeddings = model.head.valid().forward(repr.clone());
+    fn infer_features(&mut self, obs: &[u8], masks: Option<&[u8]>, count: usize, gate: Gate<'_>) -> Features {
+        let Encoded { repr, embeddings, .. } = self.encode(obs, masks, count);
+        let (repr, embeddings) = (repr.clone(), embeddings.clone());
+        let concept = self.concept.as_ref().zip(embeddings).map(|(model, embeddings)| {
             let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
             cde::mix(&embeddings, p)
         });
@@ -465,20 +502,19 @@ impl Agent {
         if !eval_mode && step < self.config.num_expl_steps {
             return Ok((0..count * action_dim).map(|_| self.rng.random_range(-1.0f32..1.0)).collect());
         }
-        let size = self.config.image_size;
-        let input = self.network_input(obs, masks, count);
-        let obs = upload(input, [count, self.config.input_channels(), size, size], &self.device);
         let per_frame = self.config.num_concepts * self.frame_pixels();
-        let newest = match (source, masks) {
-            (Some(GateSource::Given), Some(m)) => newest_frame_masks(m, count, self.config.frame_stack, per_frame),
+        let given_counts = match (source, masks) {
+            (Some(GateSource::Given), Some(m)) => {
+                plane_counts(&newest_frame_masks(m, count, self.config.frame_stack, per_frame), self.frame_pixels())
+            }
             _ => Vec::new(),
         };
         let gate = match (source, clean_counts) {
-            (Some(GateSource::Given), _) => Gate::Given(&newest),
-            (Some(GateSource::Clean), Some(counts)) => Gate::Clean(counts),
+            (Some(GateSource::Given), _) => Gate::Counts(&given_counts),
+            (Some(GateSource::Clean), Some(counts)) => Gate::Counts(counts),
             _ => Gate::Predicted,
         };
-        let features = self.infer_features(obs, gate);
+        let features = self.infer_features(obs, masks, count, gate);
         let mu: Vec<f32> = self.actor.valid().forward(&features).into_data().try_to_vec().expect("f32 actions");
         if eval_mode {
             return Ok(mu);
@@ -487,6 +523,67 @@ impl Agent {
         let noise = self.standard_normal(mu.len());
         let bound = drqv2::ACTION_BOUND as f32;
         Ok(mu.iter().zip(noise).map(|(m, n)| (m + std * n).clamp(-bound, bound)).collect())
+    }
+
+    /// The intrinsic reward of the transitions that led to `count` new observations o_{t+1}
+    /// (paper, Algorithm 1, lines 4-8), summed over the exploration methods that reward at
+    /// collection time, `[N]`: call it after every env step and store the result with the
+    /// transition ([`cde_core::EpisodeBuilder::push_with_intrinsic`]). The frames are not
+    /// augmented and the current networks are used; CDE's reward is γ·clip(BCE(decoder(c+(o_{t+1})),
+    /// m_{t+1}), 0, 1) with m_{t+1} the newest frame's given masks. `obs` and `masks` are laid out
+    /// as for [`Agent::act_batch`]; the encoder pass is kept, so acting on the same observation
+    /// next costs nothing more. Zeros, without any network pass, with `intrinsic_timing =
+    /// update` or when no method rewards at collection (RGB).
+    ///
+    /// # Errors
+    /// Wrong buffer sizes, masks missing where a method needs them, a failing method.
+    pub fn collection_rewards(&mut self, obs: &[u8], masks: Option<&[u8]>, count: usize, step: u64) -> Result<Vec<f32>> {
+        let mut total = vec![0.0f32; count];
+        let collect = self.config.intrinsic_timing == IntrinsicTiming::Collect;
+        if !collect || !self.explorations.iter().any(|e| e.rewards_at_collection()) {
+            return Ok(total);
+        }
+        self.check_observations(obs, masks, count)?;
+        let components = self.config.method.components();
+        if masks.is_none() && (components.mask_input || components.positive_embedding || components.pixel_reward) {
+            return Err(Error::MasksRequired {
+                method: self.config.method.to_string(),
+                why: "its collection-time intrinsic reward reads the given mask of o_{t+1}",
+                fix: "pass the mask source's masks while training (or agent.intrinsic_timing = \"update\")",
+            });
+        }
+        let (size, concepts) = (self.config.image_size, self.config.num_concepts);
+        let newest = masks.map_or_else(Vec::new, |m| newest_frame_masks(m, count, self.config.frame_stack, concepts * self.frame_pixels()));
+        let Encoded { input, embeddings, .. } = self.encode(obs, masks, count);
+        let (input, embeddings) = (input.clone(), embeddings.clone());
+        // Algorithm 1: m_pred_{t+1} = MP(c+_{t+1}), L_recons = BCE(m_pred_{t+1}, m_{t+1}).
+        let reconstruction = self.concept.as_ref().zip(embeddings).map(|(model, embeddings)| {
+            let target = upload(to_f32(&newest), [count, concepts, size, size], &self.device);
+            cde::bce_per_sample(model.decoder.valid().forward(embeddings.c_plus), target)
+        });
+        let collection = CollectionInput {
+            step,
+            next_obs: &input,
+            channels_per_frame: self.config.channels_per_frame(),
+            next_masks: &newest,
+            num_concepts: if masks.is_some() { concepts } else { 0 },
+            reconstruction: reconstruction.as_ref(),
+            device: &self.device,
+        };
+        for exploration in self.explorations.iter_mut().filter(|e| e.rewards_at_collection()) {
+            let Some(reward) = exploration.collection_reward(&collection)? else { continue };
+            if reward.dims() != [count] {
+                return Err(Error::Exploration {
+                    name: exploration.name().to_owned(),
+                    message: format!("collection-time reward has shape {:?}, expected [{count}]", reward.dims()),
+                });
+            }
+            let values: Vec<f32> = reward.into_data().try_to_vec().expect("f32 rewards");
+            for (sum, value) in total.iter_mut().zip(values) {
+                *sum += value;
+            }
+        }
+        Ok(total)
     }
 
     /// The decoder's mask probabilities for `count` observations `[N, 3K, H, W]`: `[N, C, H, W]`
@@ -557,6 +654,7 @@ impl Agent {
         expect("batch.next_obs", batch.next_obs.len(), b * 3 * c.frame_stack * plane)?;
         expect("batch.action", batch.action.len(), b * c.action_dim)?;
         expect("batch.reward", batch.reward.len(), b)?;
+        expect("batch.intrinsic_reward", batch.intrinsic_reward.len(), b)?;
         expect("batch.discount", batch.discount.len(), b)?;
         if c.method.uses_masks() {
             let masks = b * c.frame_stack * c.num_concepts * plane;
@@ -574,12 +672,19 @@ impl Agent {
             expect("batch.obs_clean_counts", batch.obs_clean_counts.len(), b * c.num_concepts)?;
             expect("batch.next_obs_clean_counts", batch.next_obs_clean_counts.len(), b * c.num_concepts)?;
         }
+        if self.gate_source(false) == Some(GateSource::Given) {
+            // Counted on the unshifted frames by the replay (`ReplayBuffer::sample` fills them).
+            expect("batch.obs_given_counts", batch.obs_given_counts.len(), b * c.num_concepts)?;
+            expect("batch.next_obs_given_counts", batch.next_obs_given_counts.len(), b * c.num_concepts)?;
+        }
         Ok(())
     }
 
     /// One DrQ-v2 gradient step on `batch` (sampled with the random shift) at agent step `step`:
     /// critic (and, for CDE, concept head, decoder and encoder through α·L_critic + β·L_recons)
-    /// with the intrinsic rewards added to the n-step reward, then the actor on detached
+    /// on the TD target of the n-step reward `batch.reward + batch.intrinsic_reward` (the latter
+    /// stored at collection time, [`Agent::collection_rewards`]) plus the rewards of methods that
+    /// reward on batches, then the actor on detached
     /// features, then the target critic's EMA. Call it when [`Agent::should_update`] says so.
     ///
     /// # Errors
@@ -655,7 +760,7 @@ impl Agent {
                 let per_sample = cde::bce_per_sample(logits.clone(), target.clone());
                 let grad_logits = cde::bce_gradient(logits, target).mul_scalar(self.config.cde.beta);
                 let (deconv_grads, grad_hidden) = model.decoder.deconvs_backward(tape, grad_logits);
-                let gate = self.train_gate(&masks, &batch.obs_clean_counts);
+                let gate = self.train_gate(&batch.obs_given_counts, &batch.obs_clean_counts);
                 let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
                 visible = Some(p.clone().mean());
                 recon = Some(ReconTerms {
@@ -684,14 +789,16 @@ impl Agent {
                         r.next_obs = Some(cde::bce_per_sample(logits, target));
                     }
                 }
-                let gate = self.train_gate(&masks, &batch.next_obs_clean_counts);
+                let gate = self.train_gate(&batch.next_obs_given_counts, &batch.next_obs_clean_counts);
                 let p = self.gate(gate, &decoder, &embeddings, &self.device);
                 Some(cde::mix(&embeddings, p))
             }
         };
         let next_features = Features { repr: next_repr, concept: next_concept };
 
-        // Intrinsic rewards and auxiliary losses.
+        // Intrinsic rewards and auxiliary losses. A method that rewarded at collection time
+        // (Algorithm 1) has its reward in the batch's n-step `intrinsic_reward` already.
+        let collect = self.config.intrinsic_timing == IntrinsicTiming::Collect;
         let input = ExplorationInput {
             batch,
             step,
@@ -702,13 +809,16 @@ impl Agent {
             reconstruction: reconstruction.as_ref(),
             device: &self.device,
             train_device: &self.train_device,
+            reward_at_update: true,
         };
-        let mut intrinsic: Option<Tensor<1>> = None;
+        // r_int summed over the n-step window as stored at collection, plus update-time rewards.
+        let mut intrinsic = upload(batch.intrinsic_reward.clone(), [b], &self.device);
         let mut auxiliary: Vec<Tensor<1>> = Vec::new();
         for exploration in &mut self.explorations {
-            let output = exploration.evaluate(&input)?;
+            let reward_at_update = !(collect && exploration.rewards_at_collection());
+            let output = exploration.evaluate(&ExplorationInput { reward_at_update, ..input })?;
             let name = exploration.name().to_owned();
-            if let Some(reward) = output.intrinsic_reward {
+            if let Some(reward) = output.intrinsic_reward.filter(|_| reward_at_update) {
                 let reward = reward.without_autodiff();
                 if reward.dims() != [b] {
                     return Err(Error::Exploration {
@@ -716,10 +826,7 @@ impl Agent {
                         message: format!("intrinsic reward has shape {:?}, expected [{b}]", reward.dims()),
                     });
                 }
-                intrinsic = Some(match intrinsic {
-                    None => reward,
-                    Some(sum) => sum.add(reward),
-                });
+                intrinsic = intrinsic.add(reward);
             }
             auxiliary.extend(output.auxiliary_loss);
             for (metric, value) in output.metrics {
@@ -733,10 +840,7 @@ impl Agent {
         let next_action = drqv2::sample_action(next_mu, std, Some(self.config.stddev_clip), noise);
         let (target_q1, target_q2) = self.critic_target.forward(&next_features, next_action);
         let extrinsic = upload(batch.reward.clone(), [b, 1], &self.device);
-        let reward = match &intrinsic {
-            None => extrinsic.clone(),
-            Some(r) => extrinsic.clone().add(r.clone().reshape([b, 1])),
-        };
+        let reward = extrinsic.clone().add(intrinsic.clone().reshape([b, 1]));
         let discount = upload(batch.discount.clone(), [b, 1], &self.device);
         let target_q = drqv2::td_target(reward, discount, target_q1, target_q2);
 
@@ -785,8 +889,8 @@ impl Agent {
             (names::CRITIC_LOSS.to_owned(), plain(critic_loss)),
             (names::BATCH_REWARD.to_owned(), extrinsic.mean()),
         ];
-        if let Some(r) = intrinsic {
-            metrics.push((names::INTRINSIC_REWARD.to_owned(), r.mean()));
+        if !self.explorations.is_empty() {
+            metrics.push((names::INTRINSIC_REWARD.to_owned(), intrinsic.mean()));
         }
         if let Some(recon) = recon.map(|terms| terms.loss) {
             metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(recon)));

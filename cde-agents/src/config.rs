@@ -196,7 +196,35 @@ pub enum ConceptInput {
     TrunkAndConcept,
 }
 
-/// Which frame of a replay sample an intrinsic reward is computed on.
+/// When intrinsic rewards are computed (`intrinsic_timing`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IntrinsicTiming {
+    /// `collect`: after each env step, on the new observation o_{t+1} (no augmentation, the
+    /// current networks, the given mask of o_{t+1}), stored with the transition, so the n-step
+    /// return sums r_env + r_int per step ([`crate::Agent::collection_rewards`]). [PAPER]
+    /// Algorithm 1, lines 4-9; the spec's "added at collection time" for RGBM's pixel reward and
+    /// DRND's rollout-time bonus.
+    Collect,
+    /// `update`: on each sampled replay batch, inside [`crate::Agent::update`], on the augmented
+    /// frame the method's `reward_frame` names, added once to the n-step return. Kept as an
+    /// ablation: the reward then does not depend on the action of the sampled step and reaches
+    /// the policy only through bootstrapping.
+    Update,
+}
+
+impl IntrinsicTiming {
+    /// The name used in configs (`collect`, `update`).
+    pub fn name(self) -> &'static str {
+        match self {
+            IntrinsicTiming::Collect => "collect",
+            IntrinsicTiming::Update => "update",
+        }
+    }
+}
+
+/// Which frame of a replay sample an intrinsic reward is computed on when
+/// `intrinsic_timing = update` (with `collect`, it is always the new observation o_{t+1}).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum RewardFrame {
@@ -240,6 +268,15 @@ pub struct CdeConfig {
     /// -25.4), while the DrQ-style trunk learns it (-9.5, DrQ-v2 itself -10.1).
     pub head: ConceptHeadKind,
     /// What the actor and critic read. [ASSUMPTION] `concept`.
+    ///
+    /// What CDE's critic then is, with the default `head = trunk`: DrQ-v2's 39200 -> 50 trunk
+    /// (Linear, LayerNorm, tanh) sits in the **online** concept head, shared by actor and critic
+    /// and trained by α·L_critic + β·L_recons; the actor and critic have no trunk of their own,
+    /// so the target critic's EMA covers only the two Q MLPs, and the TD target reads c from the
+    /// online encoder and head (DrQ-v2 keeps an EMA copy of the critic's trunk). The actor, as in
+    /// DrQ-v2, trains on detached features, so no actor gradient reaches the trunk. With
+    /// `trunk-and-concept` the actor and critic keep DrQ-v2's own trunks beside c: the target
+    /// critic is then an EMA of the critic's trunk and Q MLPs, DrQ-v2's semantics.
     pub input: ConceptInput,
     /// Source of p in `update` and when acting with `eval_mode = false`: `given`, `clean` or
     /// `predicted` ([`GateSource`]). [PAPER] `given`; `clean` for noisy-mask runs whose gate
@@ -250,7 +287,8 @@ pub struct CdeConfig {
     pub gate_source_eval: GateSource,
     /// Probability above which a predicted mask pixel is on. [ASSUMPTION] 0.5.
     pub mask_threshold: f64,
-    /// Frame the reconstruction reward is computed on. [ASSUMPTION] `obs` (spec §3.3 (a)).
+    /// Frame the reconstruction reward is computed on with `intrinsic_timing = update`; with
+    /// `collect` (the default) it is o_{t+1}, as in the paper. [ASSUMPTION] `obs`.
     pub reward_frame: RewardFrame,
 }
 
@@ -278,8 +316,9 @@ impl Default for CdeConfig {
 pub struct PixelRewardConfig {
     /// k in r = k·(#mask pixels)/(H·W), averaged over concepts, so r <= k. [ASSUMPTION] 1.0.
     pub coef: f64,
-    /// Frame whose mask is counted. [ASSUMPTION] `next-obs`: the reward of a transition rewards
-    /// the frame it leads to, which is what the spec's collection-time shaping gives for n = 1.
+    /// Frame whose mask is counted with `intrinsic_timing = update`. [ASSUMPTION] `next-obs`.
+    /// With `collect` (the default) the unshifted given mask of o_{t+1} is counted, as the spec's
+    /// collection-time shaping says.
     pub frame: RewardFrame,
 }
 
@@ -310,8 +349,9 @@ pub struct DrndConfig {
     pub coef: f64,
     /// Frames the networks see. [ASSUMPTION] `last-frame`.
     pub input: DrndInput,
-    /// Frame the bonus is computed and the predictor trained on. [ASSUMPTION, spec §4.3]
-    /// `next-obs`.
+    /// Frame the predictor is trained on (and, with `intrinsic_timing = update`, the bonus
+    /// computed on). [ASSUMPTION, spec §4.3] `next-obs`. With `collect` the bonus is that of
+    /// o_{t+1} without augmentation, as DRND's rollouts compute it.
     pub reward_frame: RewardFrame,
 }
 
@@ -381,6 +421,9 @@ pub struct AgentConfig {
     pub stddev_schedule: String,
     /// Clip of the exploration noise in the actor and target updates. [SRC drqv2] 0.3.
     pub stddev_clip: f64,
+    /// When the intrinsic rewards are computed: `collect` (after each env step, stored with the
+    /// transition) or `update` (on each replay batch) ([`IntrinsicTiming`]). [PAPER] `collect`.
+    pub intrinsic_timing: IntrinsicTiming,
     /// The concept head, decoder and reconstruction reward (CDE variants).
     pub cde: CdeConfig,
     /// The pixel-count shaping reward (RGBM, RGBM-DRND, ablation rows with PR).
@@ -407,6 +450,7 @@ impl Default for AgentConfig {
             num_expl_steps: 2000,
             stddev_schedule: "linear(1.0,0.1,100000)".to_owned(),
             stddev_clip: 0.3,
+            intrinsic_timing: IntrinsicTiming::Collect,
             cde: CdeConfig::default(),
             pixel_reward: PixelRewardConfig::default(),
             drnd: DrndConfig::default(),

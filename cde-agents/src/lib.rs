@@ -58,8 +58,8 @@ pub use adam::{Adam, AdamConfig};
 pub use agent::{Agent, MANIFEST_FILE, TENSORS_FILE};
 pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, gate_from_counts, gate_from_logits, mix};
 pub use config::{
-    AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource, Method,
-    PixelRewardConfig, RewardFrame,
+    AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource,
+    IntrinsicTiming, Method, PixelRewardConfig, RewardFrame,
 };
 pub use cde_core::DeviceKind;
 pub use device::burn_device;
@@ -67,8 +67,8 @@ pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, crit
 pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};
 pub use exploration::{
-    Drnd, Exploration, ExplorationInput, ExplorationOutput, PixelReward, ReconstructionLoss, ReconstructionReward,
-    drnd_bonus,
+    CollectionInput, Drnd, Exploration, ExplorationInput, ExplorationOutput, PixelReward, ReconstructionLoss,
+    ReconstructionReward, drnd_bonus,
 };
 pub use init::orthogonal;
 pub use metrics::{Metrics, names};

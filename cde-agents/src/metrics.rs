@@ -24,7 +24,8 @@ pub mod names {
     pub const BATCH_REWARD: &str = "batch_reward";
     /// The exploration std used in this update.
     pub const ACTOR_STDDEV: &str = "actor_stddev";
-    /// Batch mean of the summed intrinsic rewards added to the n-step reward.
+    /// Batch mean of the intrinsic part of the TD target's reward: the n-step sum of the rewards
+    /// stored at collection time plus those computed on the batch (`intrinsic_timing = update`).
     pub const INTRINSIC_REWARD: &str = "explore/intrinsic_reward";
     /// Batch mean of L_recons (BCE of the predicted masks of obs).
     pub const CDE_RECONS_LOSS: &str = "cde/recons_loss";

@@ -37,6 +37,7 @@ fn batch(rng: &mut ChaCha8Rng) -> Batch {
         ee_pos: vec![0.0; BATCH * 3],
         ..Batch::default()
     }
+    .with_unshifted_counts()
 }
 
 fn rewards(c: &mut Criterion) {

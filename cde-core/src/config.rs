@@ -109,7 +109,9 @@ pub struct RunConfig {
     #[serde(default = "defaults::frame_stack")]
     pub frame_stack: usize,
     /// Env steps per agent step (default 1: the CDE tasks' `TaskSpec::action_repeat`; DrQ-v2 uses
-    /// 2 on DMC).
+    /// 2 on DMC). The loop applies each action this many times ([`crate::step_repeated`]: rewards
+    /// summed, stopping at the episode's end) and stores one transition; frame counts are agent
+    /// steps times this.
     #[serde(default = "defaults::action_repeat")]
     pub action_repeat: u32,
     /// Side of the square camera frame in pixels (default 84: DrQ-v2 and the paper).
@@ -136,6 +138,18 @@ pub struct RunConfig {
     /// Write an agent snapshot at every evaluation (default false: DrQ-v2 `save_snapshot`).
     #[serde(default = "defaults::save_snapshot")]
     pub save_snapshot: bool,
+    /// Wall-clock budget of one invocation of the loop in seconds (default 0: none). When it is
+    /// spent, the run stops at the next episode boundary (so no collected step is lost), writes a
+    /// checkpoint and exits; `--resume` continues it. It only says how long to run, so `--resume`
+    /// may change it.
+    #[serde(default)]
+    pub max_wall_s: f64,
+}
+
+impl RunConfig {
+    /// The fields that only say how long or where a run runs, not what it is: `--resume` may
+    /// change these (recorded in the run's config.toml), and refuses every other field.
+    pub const RESUMABLE_FIELDS: [&'static str; 3] = ["max_wall_s", "num_train_frames", "device"];
 }
 
 /// The defaults, one function per field so serde and [`RunConfig::new`] share them.
@@ -246,6 +260,7 @@ impl RunConfig {
             batch_size: defaults::batch_size(),
             mask_source: defaults::mask_source(),
             save_snapshot: defaults::save_snapshot(),
+            max_wall_s: 0.0,
         }
     }
 
@@ -296,6 +311,9 @@ impl RunConfig {
         range("image_size", self.image_size.into(), 2 * RANDOM_SHIFT_PAD as u64 + 8, 1024)?;
         range("replay_buffer_size", self.replay_buffer_size, 1, MAX_FRAMES)?;
         range("nstep", self.nstep as u64, 1, 100)?;
+        if !(self.max_wall_s.is_finite() && self.max_wall_s >= 0.0) {
+            return Err(Error::config("max_wall_s", format!("{} must be a number of seconds >= 0 (0: no limit)", self.max_wall_s)));
+        }
         range("batch_size", self.batch_size as u64, 1, 1 << 16)?;
         if !(self.discount > 0.0 && self.discount <= 1.0) {
             return Err(Error::config("discount", format!("{} is outside (0, 1]", self.discount)));

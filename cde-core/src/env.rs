@@ -81,3 +81,86 @@ pub trait VecEnv: Send {
     /// Steps every env with its action; `actions.len()` must equal [`VecEnv::num_envs`].
     fn step(&mut self, actions: &[Action]) -> Result<Vec<Step>>;
 }
+
+/// DrQ-v2's `ActionRepeatWrapper`: applies `action` to `env` `repeat` times (at least once),
+/// summing the rewards and stopping early when the episode ends. The result carries the last
+/// step's observation and end flags; `info.success` holds if the success test held after any of
+/// the repeats, `info.physics_blowup` if any repeat blew up. `repeat = 1` is exactly one
+/// [`Env::step`].
+///
+/// # Errors
+/// Whatever [`Env::step`] returns; no further repeat is taken after an error.
+pub fn step_repeated<E: Env + ?Sized>(env: &mut E, action: &Action, repeat: u32) -> Result<Step> {
+    let mut step = env.step(action)?;
+    for _ in 1..repeat {
+        if step.done() {
+            break;
+        }
+        let next = env.step(action)?;
+        let reward = step.reward + next.reward;
+        let info = StepInfo {
+            success: step.info.success || next.info.success,
+            physics_blowup: step.info.physics_blowup || next.info.physics_blowup,
+        };
+        step = Step { reward, info, ..next };
+    }
+    Ok(step)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Counts its steps; reward = the step's number; ends (terminated) after `length` steps and
+    /// reports success on step 2 only.
+    struct Counter {
+        steps: u32,
+        length: u32,
+        concepts: Vec<String>,
+    }
+
+    impl Env for Counter {
+        fn action_dim(&self) -> usize {
+            1
+        }
+        fn concepts(&self) -> &[String] {
+            &self.concepts
+        }
+        fn reset(&mut self, _seed: u64) -> Result<Observation> {
+            self.steps = 0;
+            Ok(self.observation())
+        }
+        fn step(&mut self, _action: &Action) -> Result<Step> {
+            self.steps += 1;
+            Ok(Step {
+                obs: self.observation(),
+                reward: self.steps as f32,
+                terminated: self.steps == self.length,
+                truncated: false,
+                info: StepInfo { success: self.steps == 2, physics_blowup: false },
+            })
+        }
+    }
+
+    impl Counter {
+        fn observation(&self) -> Observation {
+            Observation { rgb: Image::new(1, 1, 3), masks: Vec::new(), ee_pos: [self.steps as f32, 0.0, 0.0], success: false }
+        }
+    }
+
+    #[test]
+    fn repeats_sum_rewards_and_stop_at_the_episode_end() {
+        let mut env = Counter { steps: 0, length: 5, concepts: Vec::new() };
+        env.reset(0).unwrap();
+        let action = Action::new(vec![0.0]);
+        let step = step_repeated(&mut env, &action, 1).unwrap();
+        assert_eq!((env.steps, step.reward), (1, 1.0));
+        // Two env steps per agent step: steps 2 and 3, success held after the first of them.
+        let step = step_repeated(&mut env, &action, 2).unwrap();
+        assert_eq!((env.steps, step.reward, step.info.success), (3, 5.0, true));
+        assert_eq!(step.obs.ee_pos[0], 3.0, "the last repeat's observation");
+        // Four asked, two left: the episode's end stops the repeats.
+        let step = step_repeated(&mut env, &action, 4).unwrap();
+        assert_eq!((env.steps, step.reward, step.terminated, step.info.success), (5, 9.0, true, false));
+    }
+}

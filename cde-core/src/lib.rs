@@ -34,7 +34,7 @@ mod mask_source;
 mod task;
 
 pub use action::Action;
-pub use env::{Env, Observation, Step, StepInfo, VecEnv};
+pub use env::{Env, Observation, Step, StepInfo, VecEnv, step_repeated};
 pub use error::{Error, Result};
 pub use image::Image;
 pub use mask::Mask;

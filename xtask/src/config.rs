@@ -83,11 +83,30 @@ impl TrainConfig {
 
     /// Reads a run directory's resolved `config.toml` (for `--resume` and `eval`).
     pub fn load(path: &Path) -> Result<TrainConfig> {
+        TrainConfig::load_for_resume(path, &[])
+    }
+
+    /// [`TrainConfig::load`] with `key=value` overrides of the fields that only say how long or
+    /// where the run runs (`run.max_wall_s`, `run.num_train_frames`, `run.device`:
+    /// [`RunConfig::RESUMABLE_FIELDS`]); any other key is refused, since it would change the
+    /// experiment half-way.
+    pub fn load_for_resume(path: &Path, overrides: &[String]) -> Result<TrainConfig> {
+        for item in overrides {
+            let key = item.split_once('=').map_or(item.as_str(), |(key, _)| key).trim();
+            let resumable = key.strip_prefix("run.").is_some_and(|field| RunConfig::RESUMABLE_FIELDS.contains(&field));
+            anyhow::ensure!(
+                resumable,
+                "--resume continues {} as it was configured: `{key}` would change the experiment. Only how long \
+                 or where it runs may change: {} (flags --steps, --device)",
+                path.display(),
+                RunConfig::RESUMABLE_FIELDS.map(|f| format!("run.{f}")).join(", ")
+            );
+        }
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         toml::from_str::<toml::Table>(&text).with_context(|| format!("parsing {}", path.display()))?;
-        let origins = Origins { file: Some((path, &text)), whole_file: true, overrides: &[] };
+        let origins = Origins { file: Some((path, &text)), whole_file: true, overrides };
         let mut config: TrainConfig =
-            cde_core::parse_toml_with_overrides(&text, &[] as &[&str]).map_err(|e| origins.core_error(e))?;
+            cde_core::parse_toml_with_overrides(&text, overrides).map_err(|e| origins.core_error(e))?;
         config.align(&origins)?;
         Ok(config)
     }

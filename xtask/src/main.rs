@@ -98,6 +98,10 @@ struct TrainArgs {
     /// Seed of the run (`run.seed`).
     #[arg(long)]
     seed: Option<u64>,
+    /// Wall-clock budget of this invocation in seconds: then checkpoint at the next episode end
+    /// and exit, to be continued with --resume (`run.max_wall_s`; 0: none).
+    #[arg(long)]
+    max_wall_s: Option<f64>,
     /// Minibatch size (`run.batch_size`).
     #[arg(long)]
     batch_size: Option<usize>,
@@ -127,6 +131,7 @@ impl TrainArgs {
         flag("run.num_train_frames", self.steps.map(|v| v.to_string()));
         flag("run.seed", self.seed.map(|v| v.to_string()));
         flag("run.batch_size", self.batch_size.map(|v| v.to_string()));
+        flag("run.max_wall_s", self.max_wall_s.map(|v| v.to_string()));
         all.extend(self.overrides.iter().cloned());
         all
     }
@@ -298,11 +303,15 @@ fn run() -> Result<()> {
 
 fn run_train(args: TrainArgs) -> Result<()> {
     if let Some(run_dir) = &args.resume {
-        anyhow::ensure!(
-            args.overrides().is_empty() && args.config.is_none(),
-            "--resume continues a run with its own config.toml; drop the other flags"
-        );
-        let config = TrainConfig::load(&run_dir.join("config.toml"))?;
+        anyhow::ensure!(args.config.is_none(), "--resume continues a run with its own config.toml; drop --config");
+        let path = run_dir.join("config.toml");
+        let overrides = args.overrides();
+        let config = TrainConfig::load_for_resume(&path, &overrides)?;
+        if !overrides.is_empty() {
+            // Recorded, so the run directory says how it was run.
+            crate::fsutil::write_atomic(&path, config.to_toml()?.as_bytes())?;
+            println!("{}: {}", path.display(), overrides.join(" "));
+        }
         let summary = train::train(config, run_dir, true)?;
         println!("stopped at step {} in {}", summary.global_step, summary.run_dir.display());
         return Ok(());

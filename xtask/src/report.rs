@@ -1,6 +1,7 @@
 //! `xtask report`: the paper's tables from a sweep: final success rate, mean ± standard error
 //! across seeds, per task and method (one table per mask setting, like the ablation table), and
-//! per task across mask settings (the noise-robustness figure as a table).
+//! per task across mask settings (the noise-robustness figure as a table), and which visibility
+//! gate each run's concept head was trained with.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
@@ -43,6 +44,29 @@ fn cell(values: Option<&Vec<f64>>) -> String {
         }
         _ => "–".to_owned(),
     }
+}
+
+/// The training (and evaluation) gate sources of the runs with a concept head, from each run's
+/// `config.toml`, keyed by `(masks, method)`: `given`, `clean` or `predicted` (see
+/// `agent.cde.gate_source_train`); runs without a readable config count as `unknown`.
+pub type GateSources = BTreeMap<(String, String), BTreeSet<String>>;
+
+/// Reads the gate sources of `lines`' runs.
+pub fn gate_sources(lines: &[ManifestLine]) -> GateSources {
+    let mut sources = GateSources::new();
+    for line in lines {
+        let gated = line.method.parse::<cde_agents::Method>().map_or(true, |m| m.components().positive_embedding);
+        if !gated {
+            continue;
+        }
+        let source = match crate::config::TrainConfig::load(&line.run_dir.join("config.toml")) {
+            Ok(config) if !config.agent.method.components().positive_embedding => continue,
+            Ok(config) => format!("train `{}`, eval `{}`", config.agent.cde.gate_source_train, config.agent.cde.gate_source_eval),
+            Err(_) => "unknown (no readable config.toml yet)".to_owned(),
+        };
+        sources.entry((line.masks.clone(), line.method.clone())).or_default().insert(source);
+    }
+    sources
 }
 
 /// Renders the markdown report.
@@ -112,11 +136,28 @@ pub fn render(results: &Results, missing: &[String]) -> String {
     out
 }
 
+/// The gate section: which visibility gate each (masks, method) group of runs used.
+fn render_gates(sources: &GateSources) -> String {
+    if sources.is_empty() {
+        return String::new();
+    }
+    let mut out = String::from(
+        "\n## Visibility gate\n\nWhose pixels p = 1[#pixels >= eps] counted (`agent.cde.gate_source_*`): with \
+         `noise:Q` and a `given` training gate, p is open on nearly every frame.\n\n| masks | method | gate |\n|---|---|---|\n",
+    );
+    for ((masks, method), gates) in sources {
+        let gates: Vec<&str> = gates.iter().map(String::as_str).collect();
+        let _ = writeln!(out, "| {masks} | {method} | {} |", gates.join("; "));
+    }
+    out
+}
+
 /// Collects, renders and writes `SWEEP_DIR/report.md`; returns the markdown.
 pub fn report(sweep_dir: &Path) -> Result<String> {
     let lines = crate::sweep::read_manifest(&sweep_dir.join("manifest.jsonl"))?;
     let (results, missing) = collect(&lines)?;
-    let markdown = render(&results, &missing);
+    let mut markdown = render(&results, &missing);
+    markdown.push_str(&render_gates(&gate_sources(&lines)));
     crate::fsutil::write_atomic(&sweep_dir.join("report.md"), markdown.as_bytes())?;
     Ok(markdown)
 }
@@ -145,6 +186,11 @@ mod tests {
             std::fs::create_dir_all(&line.run_dir).unwrap();
             let rate = if line.method == "cde" { 0.5 + 0.25 * line.seed as f64 } else { 0.25 };
             std::fs::write(line.run_dir.join("eval.csv"), format!("frame,success_rate\n10000,0\n20000,{rate}\n")).unwrap();
+            if line.method == "cde" && line.masks == "noise:0.25" {
+                let mut config = crate::config::TrainConfig::preset(crate::config::Preset::Quick);
+                config.agent.cde.gate_source_train = cde_agents::GateSource::Clean;
+                std::fs::write(line.run_dir.join("config.toml"), config.to_toml().unwrap()).unwrap();
+            }
         }
         let markdown = report(dir.path()).unwrap();
         // The paper's task order puts microwave before knob.
@@ -154,5 +200,9 @@ mod tests {
         assert!(markdown.contains("### knob"));
         assert!(markdown.contains("2 run(s) have no evaluation yet"));
         assert!(dir.path().join("report.md").exists());
+        // Each run's gate, from its config.toml; runs of methods without a gate are not listed.
+        assert!(markdown.contains("| noise:0.25 | cde | train `clean`, eval `predicted` |"), "{markdown}");
+        assert!(markdown.contains("| gt | cde | unknown (no readable config.toml yet) |"), "{markdown}");
+        assert!(!markdown.contains("| gt | rgb |"), "{markdown}");
     }
 }

@@ -2,7 +2,9 @@
 //!
 //! Per agent step: finish and store the episode when it ended (then log and checkpoint), evaluate
 //! on schedule, act (uniform for the first `num_expl_steps`), update once the seed frames are in,
-//! step the env, turn its ground-truth masks into the given masks, store the transition.
+//! step the env (`action_repeat` times), turn its ground-truth masks into the given masks, compute
+//! the intrinsic reward of the transition from the new observation (the paper's Algorithm 1,
+//! lines 4-8; `agent.intrinsic_timing = update` moves it into the update), store the transition.
 //!
 //! The run directory holds everything: `config.toml` (written first), `train.csv`, `eval.csv`,
 //! `tb/` (TensorBoard), `replay/` (one file per finished episode), `checkpoints/`,
@@ -17,7 +19,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use cde_agents::{Agent, GateSource, burn_device};
-use cde_core::{Action, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, Observation, ReplayBuffer, TaskSpec};
+use cde_core::{
+    Action, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, MaskSpec, Observation, ReplayBuffer, TaskSpec,
+    step_repeated,
+};
 use cde_envs::TaskEnv;
 use cde_render::{Renderer, RendererBuilder};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -60,8 +65,10 @@ pub struct Summary {
     pub run_dir: PathBuf,
     /// Agent steps taken.
     pub global_step: u64,
-    /// Whether Ctrl-C stopped it early.
+    /// Whether Ctrl-C or the wall-clock budget (`run.max_wall_s`) stopped it early.
     pub interrupted: bool,
+    /// Whether it was the wall-clock budget.
+    pub out_of_time: bool,
     /// Success rate of the last evaluation.
     pub last_eval_success: Option<f64>,
 }
@@ -137,6 +144,55 @@ impl StackedObservation {
         let clean = (source == Some(GateSource::Clean)).then_some(&self.clean_counts[..]);
         Ok(agent.act(&self.chw(), masks.as_deref(), clean, step, eval_mode)?)
     }
+
+    /// The intrinsic reward of the transition that led to this stack's newest frame, computed
+    /// at collection time by the methods that do so ([`Agent::collection_rewards`]).
+    fn collection_reward(&self, agent: &mut Agent, step: u64) -> Result<f32> {
+        let masks = agent.config().method.uses_masks().then(|| self.mask_input());
+        Ok(agent.collection_rewards(&self.chw(), masks.as_deref(), 1, step)?[0])
+    }
+}
+
+/// Why a run's training gate cannot see visibility, if it cannot: with i.i.d. pixel noise and the
+/// gate counting the given masks (the paper's literal setting, kept as the default), a given mask
+/// of an object out of view still has `eps` pixels or more on nearly every frame, so p is always 1
+/// and c- never trains.
+pub fn gate_warning(config: &TrainConfig) -> Option<String> {
+    let agent = &config.agent;
+    let MaskSpec::Noise { flip_probability: q } = config.run.mask_source else { return None };
+    if !agent.method.components().negative_embedding || agent.cde.gate_source_train != GateSource::Given {
+        return None;
+    }
+    let pixels = (config.run.image_size as u64).pow(2);
+    let open = 1.0 - binomial_below(pixels, q, u64::from(agent.cde.eps));
+    (open > 0.99).then(|| {
+        format!(
+            "warning: with masks noise:{q} the training gate p = 1[#given pixels >= {eps}] is open on {:.1}% of the \
+             frames where the object is out of view (a {pixels}-pixel mask gets ~{:.0} flipped pixels), so p is \
+             ~always 1 and c- never trains. This is the paper's literal setting; set \
+             agent.cde.gate_source_train=clean to gate on the ground truth's pixel count.",
+            100.0 * open,
+            q * pixels as f64,
+            eps = agent.cde.eps,
+        )
+    })
+}
+
+/// P(X < k) for X ~ Binomial(n, q).
+fn binomial_below(n: u64, q: f64, k: u64) -> f64 {
+    if q <= 0.0 {
+        return if k > 0 { 1.0 } else { 0.0 };
+    }
+    if q >= 1.0 {
+        return if k > n { 1.0 } else { 0.0 };
+    }
+    let mut term = (1.0 - q).powf(n as f64);
+    let mut total = 0.0;
+    for i in 0..k.min(n + 1) {
+        total += term;
+        term *= (n - i) as f64 / (i + 1) as f64 * q / (1.0 - q);
+    }
+    total.min(1.0)
 }
 
 /// One training run: the DrQ-v2 `Workspace`.
@@ -246,12 +302,13 @@ impl Workspace {
         );
         let mut episode = None;
         let mut stack = StackedObservation::new(run.frame_stack);
-        let (mut episode_reward, mut episode_success, mut episode_start) = (0.0f64, false, Instant::now());
+        let (mut episode_reward, mut episode_intrinsic, mut episode_success, mut episode_start) = (0.0f64, 0.0f64, false, Instant::now());
         let mut metrics_sum: Vec<(String, f64)> = Vec::new();
         let mut metrics_count = 0usize;
         let (mut updates_since, mut rate_clock, mut steps_since) = (0u64, Instant::now(), 0u64);
-        let mut interrupted = false;
+        let (mut interrupted, mut out_of_time) = (false, false);
         let mut batch = cde_core::Batch::default();
+        let mut timing = Timing::default();
 
         while self.state.global_step < num_train_steps {
             if stop.load(Ordering::SeqCst) {
@@ -268,38 +325,51 @@ impl Workspace {
                 let record = FrameRecord::new(&obs.rgb, &given, obs.ee_pos).with_clean_counts(&clean);
                 episode = Some(self.replay.start_episode(record)?);
                 stack.reset(obs.rgb, given, clean);
-                (episode_reward, episode_success, episode_start) = (0.0, false, Instant::now());
+                (episode_reward, episode_intrinsic, episode_success, episode_start) = (0.0, 0.0, false, Instant::now());
             }
             if self.state.global_step % run.eval_every_steps() == 0 && run.num_eval_episodes > 0 {
+                let clock = Instant::now();
                 self.evaluate()?;
+                timing.eval += clock.elapsed().as_secs_f64();
             }
 
             // algorithm: act, then learn from the replay once the seed frames are in.
+            let mut clock = Instant::now();
             let action = stack.act(&mut self.agent, self.state.global_step, false)?;
+            timing.act += lap(&mut clock);
             if self.state.global_step >= run.num_seed_steps() && self.agent.should_update(self.state.global_step) && !self.replay.is_empty() {
                 // One batch buffer for the whole run: a batch of 256 is ~45 MB, not worth reallocating.
                 self.replay.sample_into(&mut batch, run.batch_size, true, &mut self.rng)?;
+                timing.sample += lap(&mut clock);
                 let metrics = self.agent.update(&batch, self.state.global_step)?;
+                timing.update += lap(&mut clock);
                 accumulate(&mut metrics_sum, metrics.iter());
                 metrics_count += 1;
                 updates_since += 1;
             }
 
-            let step = self.env.step(&Action::new(action.clone()))?;
+            let step = step_repeated(&mut self.env, &Action::new(action.clone()), run.action_repeat)?;
+            timing.env += lap(&mut clock);
             let (done, physics_blowup) = (step.done(), step.info.physics_blowup);
             // The given masks are stored as masks; of the ground truth, only each concept's pixel count.
             let given = self.masks.masks(&step.obs.rgb, &step.obs.masks)?;
             let clean = clean_counts(&step.obs.masks);
+            timing.masks += lap(&mut clock);
+            stack.push(step.obs.rgb.clone(), given.clone(), clean.clone());
+            // algorithm: Algorithm 1, lines 4-8: r_int_t from o_{t+1}, stored with the transition.
+            let intrinsic = stack.collection_reward(&mut self.agent, self.state.global_step)?;
+            timing.intrinsic += lap(&mut clock);
             let record = FrameRecord::new(&step.obs.rgb, &given, step.obs.ee_pos).with_clean_counts(&clean);
-            episode.as_mut().expect("an episode is open").push(&action, step.reward, step.terminated, record)?;
+            let episode_builder = episode.as_mut().expect("an episode is open");
+            episode_builder.push_with_intrinsic(&action, step.reward, intrinsic, step.terminated, record)?;
             episode_reward += f64::from(step.reward);
+            episode_intrinsic += f64::from(intrinsic);
             episode_success |= step.info.success;
             self.state.global_step += 1;
             steps_since += 1;
             let frame = self.global_frame() as f64;
             let [x, y, z] = step.obs.ee_pos.map(f64::from);
             self.ee_log.write(&[("frame".into(), frame), ("x".into(), x), ("y".into(), y), ("z".into(), z)])?;
-            stack.push(step.obs.rgb, given, clean);
             progress.set_position(self.state.global_step);
             if rate_clock.elapsed().as_secs_f64() > 2.0 {
                 let seconds = rate_clock.elapsed().as_secs_f64();
@@ -324,6 +394,7 @@ impl Workspace {
                     ("step".to_owned(), self.state.global_step as f64),
                     ("episode".to_owned(), self.state.global_episode as f64),
                     ("episode_reward".to_owned(), episode_reward),
+                    ("episode_intrinsic_reward".to_owned(), episode_intrinsic),
                     ("episode_length".to_owned(), length),
                     ("episode_success".to_owned(), f64::from(u8::from(episode_success))),
                     ("fps".to_owned(), length * f64::from(run.action_repeat) / episode_start.elapsed().as_secs_f64().max(1e-9)),
@@ -331,9 +402,20 @@ impl Workspace {
                     ("buffer_size".to_owned(), self.replay.num_transitions() as f64),
                 ];
                 row.extend(metrics_sum.iter().map(|(name, total)| (name.clone(), total / metrics_count.max(1) as f64)));
+                timing.store_and_log += lap(&mut clock);
+                row.extend(std::mem::take(&mut timing).columns());
                 self.log_train(&row)?;
                 (metrics_sum, metrics_count) = (Vec::new(), 0);
                 self.checkpoint()?;
+                timing.store_and_log += lap(&mut clock);
+                // The wall-clock budget is checked between episodes, so stopping loses no
+                // collected step and every invocation makes progress.
+                if run.max_wall_s > 0.0 && self.started.elapsed().as_secs_f64() >= run.max_wall_s {
+                    (interrupted, out_of_time) = (true, true);
+                    break;
+                }
+            } else {
+                timing.store_and_log += lap(&mut clock);
             }
         }
         if !interrupted && run.num_eval_episodes > 0 {
@@ -346,6 +428,7 @@ impl Workspace {
             run_dir: self.run_dir.clone(),
             global_step: self.state.global_step,
             interrupted,
+            out_of_time,
             last_eval_success: self.state.last_eval_success,
         })
     }
@@ -354,7 +437,9 @@ impl Workspace {
         self.train_log.write(row)?;
         let frame = self.global_frame();
         for (name, value) in row.iter().filter(|(n, _)| !["frame", "step", "episode"].contains(&n.as_str())) {
-            let tag = if name.starts_with("episode") || ["fps", "total_time", "buffer_size"].contains(&name.as_str()) {
+            let tag = if name.starts_with("timing/") {
+                name.clone()
+            } else if name.starts_with("episode") || ["fps", "total_time", "buffer_size"].contains(&name.as_str()) {
                 format!("train/{name}")
             } else {
                 format!("losses/{name}")
@@ -452,7 +537,7 @@ pub struct EpisodeOutcome {
     pub reward: f64,
     /// Steps.
     pub length: u64,
-    /// Whether the success test held at some step.
+    /// Whether the success test held after some step (the reset state does not count).
     pub success: bool,
     /// Recorded GIF panels (when asked for).
     pub frames: Vec<video::Panel>,
@@ -472,7 +557,8 @@ pub fn run_episode(
 ) -> Result<EpisodeOutcome> {
     let mut stack = StackedObservation::new(run.frame_stack);
     stack.reset(obs.rgb.clone(), masks.masks(&obs.rgb, &obs.masks)?, clean_counts(&obs.masks));
-    let mut outcome = EpisodeOutcome { reward: 0.0, length: 0, success: obs.success, frames: Vec::new() };
+    // Success counts from the first step after the reset, never the reset state itself.
+    let mut outcome = EpisodeOutcome { reward: 0.0, length: 0, success: false, frames: Vec::new() };
     let has_decoder = agent.config().method.components().positive_embedding;
     loop {
         if record {
@@ -480,7 +566,7 @@ pub fn run_episode(
             outcome.frames.push(video::Panel { rgb: obs.rgb.clone(), given: stack.newest_masks().to_vec(), predicted });
         }
         let action = stack.act(agent, step, true)?;
-        let result = env.step(&Action::new(action))?;
+        let result = step_repeated(env, &Action::new(action), run.action_repeat)?;
         outcome.reward += f64::from(result.reward);
         outcome.length += 1;
         outcome.success |= result.info.success;
@@ -492,6 +578,54 @@ pub fn run_episode(
             return Ok(outcome);
         }
     }
+}
+
+/// Seconds the loop spent in each of its parts during one training episode, logged in
+/// `train.csv` as `timing/*` (the episode's checkpoint and the logging of the episode before are
+/// in `store_and_log`; an evaluation run at the episode's start is in `eval`).
+#[derive(Debug, Default)]
+struct Timing {
+    /// The policy's forward pass on the current observation (`Agent::act`).
+    act: f64,
+    /// Drawing the replay batch.
+    sample: f64,
+    /// Agent updates.
+    update: f64,
+    /// The env's steps: physics and rendering the wrist camera.
+    env: f64,
+    /// The mask source turning ground truth into the given masks.
+    masks: f64,
+    /// Collection-time intrinsic rewards (`Agent::collection_rewards`).
+    intrinsic: f64,
+    /// Storing transitions, the episode file, logs and the checkpoint.
+    store_and_log: f64,
+    /// Evaluation episodes.
+    eval: f64,
+}
+
+impl Timing {
+    fn columns(&self) -> Vec<(String, f64)> {
+        [
+            ("act", self.act),
+            ("sample", self.sample),
+            ("update", self.update),
+            ("env", self.env),
+            ("masks", self.masks),
+            ("intrinsic", self.intrinsic),
+            ("store_and_log", self.store_and_log),
+            ("eval", self.eval),
+        ]
+        .into_iter()
+        .map(|(name, seconds)| (format!("timing/{name}_s"), seconds))
+        .collect()
+    }
+}
+
+/// Seconds since `clock`, which restarts.
+fn lap(clock: &mut Instant) -> f64 {
+    let seconds = clock.elapsed().as_secs_f64();
+    *clock = Instant::now();
+    seconds
 }
 
 fn accumulate<'a>(sum: &mut Vec<(String, f64)>, metrics: impl Iterator<Item = (&'a str, f64)>) {
@@ -533,10 +667,14 @@ pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summar
             eprintln!("\ninterrupted: writing a checkpoint, then exiting (Ctrl-C again to abort)");
         });
     }
+    if let Some(warning) = gate_warning(&config) {
+        eprintln!("{warning}");
+    }
     let mut workspace = Workspace::new(config, run_dir, resume)?;
     let summary = workspace.train(&stop)?;
     if summary.interrupted {
-        println!("stopped at step {}; resume with `cargo xtask train --resume {}`", summary.global_step, run_dir.display());
+        let why = if summary.out_of_time { "the wall-clock budget (run.max_wall_s) is spent" } else { "interrupted" };
+        println!("{why}: stopped at step {}; resume with `cargo xtask train --resume {}`", summary.global_step, run_dir.display());
     }
     Ok(summary)
 }

@@ -175,6 +175,37 @@ fn a_killed_run_resumes_without_losing_finished_episodes() {
 }
 
 #[test]
+fn a_wall_clock_budget_stops_between_episodes_and_resume_finishes_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let mut args = vec!["train", "--run-dir", run_dir.to_str().unwrap(), "--max-wall-s", "0.001"];
+    args.extend_from_slice(TINY);
+    let output = run(&args);
+    assert!(output.status.success(), "train failed:\n{}", stderr(&output));
+    assert!(String::from_utf8_lossy(&output.stdout).contains("wall-clock budget"), "{}", String::from_utf8_lossy(&output.stdout));
+    // Spent during the first episode: stopped at its end, checkpointed.
+    assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0]);
+    assert_eq!(episode_files(&run_dir).len(), 1);
+
+    // Resuming may change how long it runs, never what it is.
+    let output = run(&["train", "--resume", run_dir.to_str().unwrap(), "agent.lr=1e-3"]);
+    assert!(!output.status.success());
+    let message = stderr(&output);
+    assert!(message.contains("`agent.lr`") && message.contains("run.max_wall_s"), "{message}");
+    let output = run(&["train", "--resume", run_dir.to_str().unwrap(), "--max-wall-s", "0"]);
+    assert!(output.status.success(), "resume failed:\n{}", stderr(&output));
+    assert!(std::fs::read_to_string(run_dir.join("config.toml")).unwrap().contains("max_wall_s = 0"), "the new budget is recorded");
+    // The same step counts as an uninterrupted run (a_tiny_run_writes_every_artifact...).
+    assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0, 60.0, 90.0, 120.0]);
+    assert_eq!(read_column(&run_dir.join("eval.csv"), "frame"), [0.0, 60.0, 120.0]);
+    // Both parts of the reward and the loop's timing are logged per episode.
+    for column in ["episode_reward", "episode_intrinsic_reward", "timing/update_s", "timing/env_s", "timing/intrinsic_s"] {
+        assert!(read_column(&run_dir.join("train.csv"), column).iter().all(|v| v.is_finite() && *v >= 0.0), "{column}");
+    }
+    assert!(read_column(&run_dir.join("train.csv"), "episode_intrinsic_reward").iter().all(|r| *r > 0.0), "CDE pays r_int at collection");
+}
+
+#[test]
 fn sweep_writes_a_manifest_and_a_valid_slurm_array() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("sweep");

@@ -2,6 +2,15 @@
 //! replay batches as the spec proposes: N frozen random targets and one predictor on the
 //! per-pixel-normalised newest frame, the two-term bonus, a predictor loss on a random fraction of
 //! the batch, and the bonus divided by a running std of bonuses (URLB's RMS).
+//!
+//! The predictor and both running statistics (per-pixel input, bonus) are updated on replay
+//! batches, whose samples are decorrelated. By default the reward itself is paid at collection
+//! time, as DRND's rollouts pay it: the bonus of o_{t+1} without augmentation, normalised with
+//! the statistics as they stand. [ASSUMPTION] Until the first update has initialised them (the
+//! seed phase of uniform actions, which plays the part of DRND's random-policy initialisation
+//! of its normaliser), the collection-time reward is 0: with URLB's prior (var 1, count 1e-4) the
+//! first bonuses would be paid unnormalised, and a running std of the strongly correlated
+//! consecutive frames would be near 0 and pay huge rewards.
 
 use burn::module::Module;
 use burn::nn::Linear;
@@ -16,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use crate::adam::{Adam, AdamConfig};
 use crate::config::{DrndConfig, DrndInput, RewardFrame, drnd_sizes};
 use crate::error::{Error, Result};
-use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
+use crate::exploration::{CollectionInput, Exploration, ExplorationInput, ExplorationOutput};
 use crate::init::{LayerInit, RELU_GAIN};
 use crate::record::StateRecord;
 use crate::rng::RngState;
@@ -201,6 +210,36 @@ impl Drnd {
         })
     }
 
+    /// `x` `[B, c, H, W]` normalised with the per-pixel statistics as they stand and clipped to
+    /// ±obs_clip.
+    fn normalised(&self, x: Tensor<4>) -> Tensor<4> {
+        let std = self.obs_var.clone().sqrt().add_scalar(STD_EPS);
+        x.sub(self.obs_mean.clone()).div(std).clamp(-self.config.obs_clip, self.config.obs_clip)
+    }
+
+    /// Whether a replay batch has initialised the statistics (the first update).
+    fn statistics_initialised(&self) -> bool {
+        self.reward_rms.count >= 1.0
+    }
+
+    /// The input DRND sees of an agent input `obs` `[B, C_in, H, W]` whose frames have
+    /// `channels_per_frame` channels: its newest frame or the whole stack.
+    fn input_of(&self, obs: &Tensor<4>, channels_per_frame: usize) -> Result<Tensor<4>> {
+        let [_, channels, _, _] = obs.dims();
+        let x = match self.config.input {
+            DrndInput::LastFrame => obs.clone().narrow(1, channels - channels_per_frame, channels_per_frame),
+            DrndInput::Stack => obs.clone(),
+        };
+        let [_, got, _, _] = x.dims();
+        if got != self.channels {
+            return Err(Error::Exploration {
+                name: "drnd".to_owned(),
+                message: format!("built for {} input channels, got {got}", self.channels),
+            });
+        }
+        Ok(x.without_autodiff())
+    }
+
     /// Updates the per-pixel statistics with `x` `[B, c, H, W]`, then returns `x` normalised and
     /// clipped to ±obs_clip.
     fn normalise(&mut self, x: Tensor<4>) -> Tensor<4> {
@@ -220,8 +259,7 @@ impl Drnd {
             .add(delta.square().mul_scalar(n * bs / total))
             .div_scalar(total);
         self.obs_count = total;
-        let std = self.obs_var.clone().sqrt().add_scalar(STD_EPS);
-        x.sub(self.obs_mean.clone()).div(std).clamp(-self.config.obs_clip, self.config.obs_clip)
+        self.normalised(x)
     }
 
     fn target_outputs(&self, x: &Tensor<4>) -> Tensor<3> {
@@ -242,20 +280,27 @@ impl Exploration for Drnd {
         )
     }
 
-    fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput> {
-        let next = self.config.reward_frame == RewardFrame::NextObs;
-        let x = match self.config.input {
-            DrndInput::LastFrame => input.last_frame(next),
-            DrndInput::Stack => if next { input.next_obs.clone() } else { input.obs.clone() },
-        };
-        let [batch, channels, _, _] = x.dims();
-        if channels != self.channels {
-            return Err(Error::Exploration {
-                name: "drnd".to_owned(),
-                message: format!("built for {} input channels, got {channels}", self.channels),
-            });
+    fn rewards_at_collection(&self) -> bool {
+        true
+    }
+
+    fn collection_reward(&mut self, input: &CollectionInput<'_>) -> Result<Option<Tensor<1>>> {
+        let x = self.input_of(input.next_obs, input.channels_per_frame)?;
+        let [count, _, _, _] = x.dims();
+        if !self.statistics_initialised() {
+            return Ok(Some(Tensor::zeros([count], &self.device)));
         }
-        let x = self.normalise(x.without_autodiff());
+        let x = self.normalised(x);
+        let predicted = self.predictor.valid().forward(x.clone());
+        let bonus = drnd_bonus(predicted, self.target_outputs(&x), self.config.alpha);
+        Ok(Some(bonus.mul_scalar(self.config.coef / (self.reward_rms.var.sqrt() + STD_EPS))))
+    }
+
+    fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput> {
+        let frame = if self.config.reward_frame == RewardFrame::NextObs { input.next_obs } else { input.obs };
+        let x = self.input_of(frame, input.channels_per_frame)?;
+        let [batch, _, _, _] = x.dims();
+        let x = self.normalise(x);
         let targets = self.target_outputs(&x);
         let predicted = self.predictor.forward(Tensor::from_inner(x));
 
@@ -392,6 +437,7 @@ mod tests {
             reconstruction: None,
             device: &device,
             train_device: &train_device,
+            reward_at_update: true,
         };
         let out = drnd.evaluate(&input).unwrap();
         let metric = |name: &str| {

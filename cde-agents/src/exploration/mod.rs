@@ -4,10 +4,20 @@
 //! and a method defined outside this crate plugs in the same way
 //! (`cde-agents/examples/rnd.rs` adds plain RND).
 //!
+//! **When the reward is computed** (`AgentConfig::intrinsic_timing`). With `collect`, the paper's
+//! Algorithm 1 and the default, a method that [`Exploration::rewards_at_collection`] computes its
+//! reward in [`Exploration::collection_reward`] right after each env step, on the new observation
+//! o_{t+1} ([`CollectionInput`]: no augmentation, the current networks, the given mask of o_{t+1},
+//! CDE's per-sample reconstruction loss of it). The loop stores it with the transition and the
+//! replay's n-step return sums r_env + r_int per step. A method that does not reward at
+//! collection (the default, e.g. `examples/rnd.rs`), and every method with `update`, has its
+//! reward computed on each replay batch instead, as below.
+//!
 //! Within [`crate::Agent::update`], before the critic step, every method's
 //! [`Exploration::evaluate`] sees the batch, the network input, the encoder's features and (for
 //! the CDE variants) the per-sample reconstruction losses. Its intrinsic reward (`[B]`, no
-//! gradient) is added to the batch's n-step reward in the TD target; its auxiliary loss (a scalar
+//! gradient) is added to the batch's n-step reward in the TD target unless the method rewarded at
+//! collection ([`ExplorationInput::reward_at_update`] says which); its auxiliary loss (a scalar
 //! in the autodiff graph) is added to the critic's loss, so one backward serves both. Afterwards
 //! [`Exploration::apply_gradients`] lets the method take its own parameters' gradients and step
 //! its own optimizer. The encoder's gradients (including any from an auxiliary loss on
@@ -60,6 +70,42 @@ pub struct ExplorationInput<'a> {
     pub device: &'a Device,
     /// The same device with autodiff, for trainable parameters.
     pub train_device: &'a Device,
+    /// Whether the update adds this method's intrinsic reward to the TD target. `false` when the
+    /// method rewarded at collection time: its [`ExplorationOutput::intrinsic_reward`] is then
+    /// only reported, so a method may skip computing it (and must not update reward statistics
+    /// from it twice).
+    pub reward_at_update: bool,
+}
+
+/// What an exploration method sees right after an env step, to reward the transition that led to
+/// the new observation o_{t+1} (paper, Algorithm 1, lines 4-8). `N` observations at once (1 in
+/// the training loop).
+pub struct CollectionInput<'a> {
+    /// The agent step of the transition being rewarded.
+    pub step: u64,
+    /// The encoder's input for o_{t+1}, `[N, C_in, H, W]`, raw 0..=255 values as f32, not
+    /// augmented, on [`CollectionInput::device`].
+    pub next_obs: &'a Tensor<4>,
+    /// Channels of one frame in `next_obs`; the newest frame is the last `channels_per_frame`.
+    pub channels_per_frame: usize,
+    /// The given masks of the newest frame of o_{t+1}, `[N, C, H, W]` 0/1 bytes, unshifted (empty
+    /// when the run has no mask source).
+    pub next_masks: &'a [u8],
+    /// `C`, concepts per frame (0 without masks).
+    pub num_concepts: usize,
+    /// BCE of the decoder's prediction from c+(o_{t+1}) against `next_masks`, per observation,
+    /// `[N]` (CDE variants only).
+    pub reconstruction: Option<&'a Tensor<1>>,
+    /// The device without autodiff (where `next_obs` lives and rewards are expected).
+    pub device: &'a Device,
+}
+
+impl CollectionInput<'_> {
+    /// The newest frame of `next_obs`: `[N, channels_per_frame, H, W]`.
+    pub fn last_frame(&self) -> Tensor<4> {
+        let [_, channels, _, _] = self.next_obs.dims();
+        self.next_obs.clone().narrow(1, channels - self.channels_per_frame, self.channels_per_frame)
+    }
 }
 
 impl ExplorationInput<'_> {
@@ -125,6 +171,21 @@ pub trait Exploration: Send {
     /// (they cost a decoder pass). Default: no.
     fn needs_next_reconstruction(&self) -> bool {
         false
+    }
+
+    /// Whether this method computes its intrinsic reward at collection time
+    /// ([`Exploration::collection_reward`]) when the agent's `intrinsic_timing` is `collect`.
+    /// Default: no, the reward is computed on replay batches in [`Exploration::evaluate`].
+    fn rewards_at_collection(&self) -> bool {
+        false
+    }
+
+    /// The intrinsic reward of the transitions that led to `input`'s observations, `[N]` without
+    /// gradient on `input.device`; called after every env step when
+    /// [`Exploration::rewards_at_collection`] and the timing is `collect`. Default: none.
+    fn collection_reward(&mut self, input: &CollectionInput<'_>) -> Result<Option<Tensor<1>>> {
+        let _ = input;
+        Ok(None)
     }
 
     /// Computes this batch's intrinsic reward, auxiliary loss and metrics.

@@ -1,12 +1,14 @@
 //! RGBM's shaping reward (PR in the ablation table): r = k·(#mask pixels)/(H·W), averaged over
 //! concepts, from the given masks of the newest frame (spec §4.2). It rewards a visible target
-//! object, and with noisy masks it rewards the noise: the weakness the paper reports.
+//! object, and with noisy masks it rewards the noise: the weakness the paper reports. By default
+//! it is paid at collection time, on the unshifted given masks of o_{t+1} (spec: "added at
+//! collection time"); with `intrinsic_timing = update`, on the sampled batch's `frame`.
 
 use burn::tensor::{Tensor, TensorData};
 
 use crate::config::RewardFrame;
 use crate::error::{Error, Result};
-use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
+use crate::exploration::{CollectionInput, Exploration, ExplorationInput, ExplorationOutput};
 
 /// The pixel-count reward. Stateless.
 #[derive(Clone, Debug, PartialEq)]
@@ -44,13 +46,23 @@ impl Exploration for PixelReward {
         format!("pixel_reward(coef={}, frame={:?})", self.coef, self.frame)
     }
 
+    fn rewards_at_collection(&self) -> bool {
+        true
+    }
+
+    fn collection_reward(&mut self, input: &CollectionInput<'_>) -> Result<Option<Tensor<1>>> {
+        let [count, _, _, _] = input.next_obs.dims();
+        if input.num_concepts == 0 || input.next_masks.is_empty() {
+            return Err(no_masks("the new observation has no given masks (num_concepts = 0); run with a mask source"));
+        }
+        let reward = self.reward(input.next_masks, count);
+        Ok(Some(Tensor::<1>::from_data(TensorData::new(reward, [count]), input.device)))
+    }
+
     fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput> {
         let batch = input.batch;
         if batch.num_concepts == 0 {
-            return Err(Error::Exploration {
-                name: "pixel".to_owned(),
-                message: "the batch has no masks (num_concepts = 0); sample from a replay that stores them".to_owned(),
-            });
+            return Err(no_masks("the batch has no masks (num_concepts = 0); sample from a replay that stores them"));
         }
         let masks = match self.frame {
             RewardFrame::Obs => batch.last_obs_masks(),
@@ -60,6 +72,10 @@ impl Exploration for PixelReward {
         let reward = Tensor::<1>::from_data(TensorData::new(reward, [batch.batch_size]), input.device);
         Ok(ExplorationOutput::reward("reward", reward))
     }
+}
+
+fn no_masks(message: &str) -> Error {
+    Error::Exploration { name: "pixel".to_owned(), message: message.to_owned() }
 }
 
 #[cfg(test)]

@@ -1,10 +1,14 @@
 //! CDE's intrinsic reward: r_int = γ·clip(L_recons, 0, 1) per sample (paper eq. 5), computed
 //! from the mask decoder's per-sample BCE, so states whose concept the decoder has not yet
-//! learned to reconstruct pay more.
+//! learned to reconstruct pay more. By default at collection time, on o_{t+1} against its given
+//! mask (paper, Algorithm 1); with `intrinsic_timing = update`, on the sampled batch's
+//! `reward_frame`.
 
 use crate::config::RewardFrame;
 use crate::error::{Error, Result};
-use crate::exploration::{Exploration, ExplorationInput, ExplorationOutput};
+use burn::tensor::Tensor;
+
+use crate::exploration::{CollectionInput, Exploration, ExplorationInput, ExplorationOutput};
 
 /// The reconstruction reward (RR in the ablation table). Stateless: the decoder it reads belongs
 /// to the agent's concept model.
@@ -35,6 +39,18 @@ impl Exploration for ReconstructionReward {
         self.frame == RewardFrame::NextObs
     }
 
+    fn rewards_at_collection(&self) -> bool {
+        true
+    }
+
+    fn collection_reward(&mut self, input: &CollectionInput<'_>) -> Result<Option<Tensor<1>>> {
+        let loss = input.reconstruction.ok_or_else(|| Error::Exploration {
+            name: "cde".to_owned(),
+            message: "needs the reconstruction loss of o_{t+1} from a concept head".to_owned(),
+        })?;
+        Ok(Some(self.reward(loss.clone())))
+    }
+
     fn evaluate(&mut self, input: &ExplorationInput<'_>) -> Result<ExplorationOutput> {
         let error = |message: &str| Error::Exploration { name: "cde".to_owned(), message: message.to_owned() };
         let losses = input.reconstruction.ok_or_else(|| error("needs the reconstruction losses of a concept head"))?;
@@ -44,8 +60,14 @@ impl Exploration for ReconstructionReward {
                 losses.next_obs.clone().ok_or_else(|| error("needs the next_obs reconstruction losses"))?
             }
         };
-        let reward = loss.clamp(0.0, 1.0).mul_scalar(self.gamma);
-        Ok(ExplorationOutput::reward("reconstruction_reward", reward))
+        Ok(ExplorationOutput::reward("reconstruction_reward", self.reward(loss)))
+    }
+}
+
+impl ReconstructionReward {
+    /// γ·clip(L_recons, 0, 1) of each sample's BCE.
+    fn reward(&self, loss: Tensor<1>) -> Tensor<1> {
+        loss.clamp(0.0, 1.0).mul_scalar(self.gamma)
     }
 }
 
@@ -78,6 +100,7 @@ mod tests {
             reconstruction: Some(&reconstruction),
             device: &device,
             train_device: &train_device,
+            reward_at_update: true,
         };
         let gamma = 0.3;
         let out = ReconstructionReward::new(gamma, RewardFrame::Obs).evaluate(&input).unwrap();
@@ -93,5 +116,24 @@ mod tests {
         assert!(reward.iter().all(|r| *r == 0.0));
         let input = ExplorationInput { reconstruction: None, ..input };
         assert!(ReconstructionReward::new(gamma, RewardFrame::Obs).evaluate(&input).is_err());
+
+        // At collection time the same formula applies to the loss of o_{t+1}.
+        let loss = Tensor::<1>::from_data(TensorData::new(losses.clone(), [b]), &device);
+        let collection = CollectionInput {
+            step: 0,
+            next_obs: &obs,
+            channels_per_frame: 3,
+            next_masks: &[],
+            num_concepts: 0,
+            reconstruction: Some(&loss),
+            device: &device,
+        };
+        let mut method = ReconstructionReward::new(gamma, RewardFrame::Obs);
+        assert!(method.rewards_at_collection());
+        let reward: Vec<f32> = method.collection_reward(&collection).unwrap().unwrap().into_data().try_to_vec().unwrap();
+        for (r, l) in reward.iter().zip(&losses) {
+            assert!((r - gamma as f32 * l.min(1.0)).abs() < 1e-6);
+        }
+        assert!(method.collection_reward(&CollectionInput { reconstruction: None, ..collection }).is_err());
     }
 }

@@ -70,7 +70,9 @@ pub fn random_batch(config: &AgentConfig, batch_size: usize, seed: u64) -> Batch
         reward: (0..batch_size).map(|_| rng.random_range(0.0..1.0)).collect(),
         discount: (0..batch_size).map(|_| if rng.random_bool(0.1) { 0.0 } else { 0.99f32.powi(3) }).collect(),
         ee_pos: vec![0.0; batch_size * 3],
+        ..Batch::default()
     }
+    .with_unshifted_counts()
 }
 
 /// The pixel count of each concept in the newest frame of `[B, K, C, H, W]` masks: `[B, C]`.

@@ -18,7 +18,7 @@ fn noisy_masks_of_an_invisible_concept(config: &cde_agents::AgentConfig) -> Batc
     }
     batch.obs_clean_counts.fill(0);
     batch.next_obs_clean_counts.fill(0);
-    batch
+    batch.with_unshifted_counts()
 }
 
 #[test]

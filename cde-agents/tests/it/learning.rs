@@ -88,7 +88,10 @@ fn train(method: Method, seed: u64) -> Agent {
             agent.update(&batch, step).unwrap();
         }
         let next = env.step(&action);
-        episode.push(&action, next.reward, false, FrameRecord::new(&next.frame, std::slice::from_ref(&next.mask), [0.0; 3])).unwrap();
+        // Algorithm 1: the intrinsic reward of this transition, from the new observation.
+        let intrinsic = agent.collection_rewards(&chw(&next.frame), Some(&next.mask.to_bytes()), 1, step).unwrap()[0];
+        let record = FrameRecord::new(&next.frame, std::slice::from_ref(&next.mask), [0.0; 3]);
+        episode.push_with_intrinsic(&action, next.reward, intrinsic, false, record).unwrap();
         (frame, mask) = (next.frame, next.mask);
         if next.done {
             replay.finish_episode(episode).unwrap();

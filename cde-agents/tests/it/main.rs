@@ -1,6 +1,7 @@
 //! Integration tests of cde-agents through its public API only.
 
 mod checkpoint;
+mod collection;
 mod common;
 mod determinism;
 mod dot_env;

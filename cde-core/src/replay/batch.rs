@@ -41,10 +41,21 @@ pub struct Batch {
     pub obs_clean_counts: Vec<u32>,
     /// `[B, C]`: the same for the newest frame of `next_obs`.
     pub next_obs_clean_counts: Vec<u32>,
+    /// `[B, C]`: the pixel count of each concept's **given** mask in the newest frame of `obs`,
+    /// counted on the unshifted frame (not on `obs_masks`, whose crop may push pixels out): what
+    /// the visibility gate counts with `gate_source = given`, as acting counts it.
+    pub obs_given_counts: Vec<u32>,
+    /// `[B, C]`: the same for the newest frame of `next_obs`.
+    pub next_obs_given_counts: Vec<u32>,
     /// `[B, A]`: the action taken at `obs`.
     pub action: Vec<f32>,
-    /// `[B]`: `sum_{i<n} (prod_{k<i} gamma * d[idx+k]) * r[idx+i]`, DrQ-v2's n-step reward.
+    /// `[B]`: `sum_{i<n} (prod_{k<i} gamma * d[idx+k]) * r[idx+i]`, DrQ-v2's n-step reward of the
+    /// env's rewards.
     pub reward: Vec<f32>,
+    /// `[B]`: the same n-step sum of the intrinsic rewards stored at collection time (paper,
+    /// Algorithm 1). The TD target's reward is `reward + intrinsic_reward`, i.e. the n-step sum of
+    /// `r_env + r_int`.
+    pub intrinsic_reward: Vec<f32>,
     /// `[B]`: `prod_{i<n} gamma * d[idx+i]`; 0 when the window reaches a true terminal.
     pub discount: Vec<f32>,
     /// `[B, 3]`: end-effector position (m) at `obs`.
@@ -83,6 +94,23 @@ impl Batch {
         self.newest_frame_masks(&self.next_obs_masks)
     }
 
+    /// For a batch built by hand (tests, benchmarks), whose masks are not shifted: sets
+    /// `obs_given_counts` and `next_obs_given_counts` to the pixel counts of the newest frame's
+    /// masks, and `intrinsic_reward` to zeros if it is empty. [`crate::ReplayBuffer::sample`]
+    /// fills all three itself.
+    pub fn with_unshifted_counts(mut self) -> Batch {
+        let count = |batch: &Batch, masks: Vec<u8>| -> Vec<u32> {
+            let plane = batch.height * batch.width;
+            masks.chunks_exact(plane.max(1)).map(|m| m.iter().filter(|&&v| v != 0).count() as u32).collect()
+        };
+        self.obs_given_counts = count(&self, self.last_obs_masks());
+        self.next_obs_given_counts = count(&self, self.last_next_obs_masks());
+        if self.intrinsic_reward.is_empty() {
+            self.intrinsic_reward = vec![0.0; self.batch_size];
+        }
+        self
+    }
+
     fn newest_frame_masks(&self, masks: &[u8]) -> Vec<u8> {
         let per_frame = self.num_concepts * self.height * self.width;
         let per_sample = self.frame_stack * per_frame;
@@ -118,8 +146,11 @@ impl Batch {
         self.next_obs_masks.resize(masks, 0);
         self.obs_clean_counts.resize(batch_size * num_concepts, 0);
         self.next_obs_clean_counts.resize(batch_size * num_concepts, 0);
+        self.obs_given_counts.resize(batch_size * num_concepts, 0);
+        self.next_obs_given_counts.resize(batch_size * num_concepts, 0);
         self.action.resize(batch_size * action_dim, 0.0);
         self.reward.resize(batch_size, 0.0);
+        self.intrinsic_reward.resize(batch_size, 0.0);
         self.discount.resize(batch_size, 0.0);
         self.ee_pos.resize(batch_size * 3, 0.0);
     }

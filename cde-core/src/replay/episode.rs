@@ -1,6 +1,6 @@
 //! One episode as the buffer keeps it: every frame once (CHW u8), every given mask bit-packed by
 //! rows, the clean (ground-truth) pixel count of every concept, and DrQ-v2's per-step action,
-//! reward and discount, with step 0 the reset step.
+//! extrinsic and intrinsic reward and discount, with step 0 the reset step.
 
 use crate::frame_stack::hwc_to_chw;
 use crate::image::Image;
@@ -60,8 +60,11 @@ pub(crate) struct Columns {
     pub ee_pos: Vec<f32>,
     /// `[steps + 1, A]`; row 0 is zeros.
     pub actions: Vec<f32>,
-    /// `[steps + 1]`; entry 0 is 0.
+    /// `[steps + 1]`: the env's reward r_env; entry 0 is 0.
     pub rewards: Vec<f32>,
+    /// `[steps + 1]`: the intrinsic reward r_int computed when the step was collected (paper,
+    /// Algorithm 1); 0 where no method rewards at collection time. Entry 0 is 0.
+    pub intrinsic_rewards: Vec<f32>,
     /// `[steps + 1]`: 0 on a true terminal, 1 otherwise (entry 0 is 1).
     pub discounts: Vec<f32>,
 }
@@ -74,6 +77,7 @@ impl Columns {
         self.ee_pos.shrink_to_fit();
         self.actions.shrink_to_fit();
         self.rewards.shrink_to_fit();
+        self.intrinsic_rewards.shrink_to_fit();
         self.discounts.shrink_to_fit();
     }
 
@@ -84,6 +88,7 @@ impl Columns {
                 + self.ee_pos.capacity()
                 + self.actions.capacity()
                 + self.rewards.capacity()
+                + self.intrinsic_rewards.capacity()
                 + self.discounts.capacity())
     }
 }
@@ -160,19 +165,37 @@ impl EpisodeBuilder {
         builder.append_frame(first)?;
         builder.columns.actions.resize(spec.action_dim, 0.0);
         builder.columns.rewards.push(0.0);
+        builder.columns.intrinsic_rewards.push(0.0);
         builder.columns.discounts.push(1.0);
         Ok(builder)
     }
 
     /// Records one env step: the `action` taken, the `reward` received, whether the env reported
     /// a true terminal (`terminated`, stored as discount 0; a time-limit truncation is not a
-    /// terminal and keeps discount 1), and the observation that followed.
+    /// terminal and keeps discount 1), and the observation that followed. No intrinsic reward
+    /// (0); see [`EpisodeBuilder::push_with_intrinsic`].
     ///
     /// Nothing is appended when an error is returned.
     pub fn push(
         &mut self,
         action: &[f32],
         reward: f32,
+        terminated: bool,
+        next: FrameRecord<'_>,
+    ) -> Result<(), ReplayError> {
+        self.push_with_intrinsic(action, reward, 0.0, terminated, next)
+    }
+
+    /// [`EpisodeBuilder::push`] with the step's intrinsic reward, computed at collection time
+    /// from `next` (paper, Algorithm 1: `r_int_t` from `o_{t+1}`). It is stored beside the env's
+    /// reward, and the n-step return sums both.
+    ///
+    /// Nothing is appended when an error is returned.
+    pub fn push_with_intrinsic(
+        &mut self,
+        action: &[f32],
+        reward: f32,
+        intrinsic_reward: f32,
         terminated: bool,
         next: FrameRecord<'_>,
     ) -> Result<(), ReplayError> {
@@ -188,9 +211,13 @@ impl EpisodeBuilder {
         if !reward.is_finite() {
             return Err(ReplayError::NonFinite { what: "reward", index: 0, value: reward });
         }
+        if !intrinsic_reward.is_finite() {
+            return Err(ReplayError::NonFinite { what: "intrinsic reward", index: 0, value: intrinsic_reward });
+        }
         self.append_frame(next)?;
         self.columns.actions.extend_from_slice(action);
         self.columns.rewards.push(reward);
+        self.columns.intrinsic_rewards.push(intrinsic_reward);
         self.columns.discounts.push(if terminated { 0.0 } else { 1.0 });
         self.num_steps += 1;
         self.terminated = terminated;
@@ -345,9 +372,25 @@ impl StoredEpisode {
         &self.columns.actions[t * dim..(t + 1) * dim]
     }
 
-    /// The reward of step `t` (0 for `t = 0`).
+    /// The env's reward of step `t` (0 for `t = 0`).
     pub fn reward(&self, t: usize) -> f32 {
         self.columns.rewards[t]
+    }
+
+    /// The intrinsic reward stored with step `t` at collection time (0 for `t = 0`, and where
+    /// no method rewarded at collection).
+    pub fn intrinsic_reward(&self, t: usize) -> f32 {
+        self.columns.intrinsic_rewards[t]
+    }
+
+    /// The pixel count of each concept's given mask at step `t`, `[C]`, on the stored (unshifted)
+    /// frame: what a `given` visibility gate counts.
+    pub fn given_counts(&self, t: usize) -> impl Iterator<Item = u32> + '_ {
+        let packed = self.spec.packed_mask_bytes();
+        let concepts = self.spec.num_concepts;
+        let frame = &self.columns.masks[t * concepts * packed..(t + 1) * concepts * packed];
+        // Rows are padded with zero bits, so the popcount of the packed bytes is the pixel count.
+        frame.chunks_exact(packed).map(|mask| mask.iter().map(|byte| byte.count_ones()).sum())
     }
 
     /// The per-step discount of step `t`: 0 after a true terminal, else 1.

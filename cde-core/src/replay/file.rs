@@ -3,7 +3,7 @@
 //! ```text
 //! offset  bytes  field
 //!      0      8  magic  b"CDEEPIS\0"
-//!      8      4  format version (2)
+//!      8      4  format version (3)
 //!     12      4  height (px)          16  4  width (px)
 //!     20      4  num_concepts         24  4  action_dim
 //!     28      4  num_steps (T)        32  4  flags (bit 0: ended on a true terminal)
@@ -12,13 +12,14 @@
 //!             .  masks    [(T+1), C, H, ceil(W/8)] u8, rows bit-packed LSB first
 //!             .  clean    [(T+1), C] u32: pixels of each concept's ground-truth mask
 //!             .  ee_pos   [(T+1), 3] f32      actions [(T+1), A] f32
-//!             .  rewards  [T+1] f32           discounts [T+1] f32
+//!             .  rewards  [T+1] f32           intrinsic [T+1] f32 (collection-time r_int)
+//!             .  discounts [T+1] f32
 //!  end-4      4  CRC-32 (IEEE) of bytes [0, end-4)
 //! ```
 //! All integers and floats little-endian. Files are written to `<name>.tmp`, synced, then renamed
 //! (and the directory synced), so a reader only ever sees complete files or leftover `.tmp` files.
 //!
-//! Version 1 had no `clean` column. An intact file of another version is reported as such
+//! Version 1 had no `clean` column, version 2 no `intrinsic` column. An intact file of another version is reported as such
 //! ([`ReplayError::UnsupportedFormat`](super::ReplayError::UnsupportedFormat)), never read with
 //! this layout; the checksum, always the last 4 bytes, tells an intact old file from a damaged one.
 
@@ -31,7 +32,7 @@ use super::{ReplayError, ReplaySpec};
 
 const MAGIC: &[u8; 8] = b"CDEEPIS\0";
 /// The version written, and the only one read.
-pub(crate) const FORMAT_VERSION: u32 = 2;
+pub(crate) const FORMAT_VERSION: u32 = 3;
 const HEADER_BYTES: usize = 44;
 const CHECKSUM_BYTES: usize = 4;
 const FLAG_TERMINATED: u32 = 1;
@@ -108,6 +109,7 @@ pub(crate) fn encode(episode: &StoredEpisode) -> Vec<u8> {
     push_f32s(&mut out, &columns.ee_pos);
     push_f32s(&mut out, &columns.actions);
     push_f32s(&mut out, &columns.rewards);
+    push_f32s(&mut out, &columns.intrinsic_rewards);
     push_f32s(&mut out, &columns.discounts);
     let checksum = crc32(&out);
     out.extend_from_slice(&checksum.to_le_bytes());
@@ -218,6 +220,7 @@ pub(crate) fn decode(
     let ee_pos = read_f32s(body, 3 * (num_steps + 1), &mut cursor);
     let actions = read_f32s(body, action_dim * (num_steps + 1), &mut cursor);
     let rewards = read_f32s(body, num_steps + 1, &mut cursor);
+    let intrinsic_rewards = read_f32s(body, num_steps + 1, &mut cursor);
     let discounts = read_f32s(body, num_steps + 1, &mut cursor);
     debug_assert_eq!(cursor, body.len());
     Ok(StoredEpisode {
@@ -225,7 +228,7 @@ pub(crate) fn decode(
         num_steps,
         terminated: flags & FLAG_TERMINATED != 0,
         spec: spec.clone(),
-        columns: Columns { frames, masks, clean_counts, ee_pos, actions, rewards, discounts },
+        columns: Columns { frames, masks, clean_counts, ee_pos, actions, rewards, intrinsic_rewards, discounts },
     })
 }
 

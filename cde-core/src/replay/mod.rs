@@ -79,7 +79,7 @@ pub enum ReplayError {
     /// A reward or action component that is NaN or infinite (it would poison the critic).
     #[error("{what} component {index} is {value}, which is not finite")]
     NonFinite {
-        /// `reward` or `action`.
+        /// `reward`, `intrinsic reward` or `action`.
         what: &'static str,
         /// Index of the component (0 for the reward).
         index: usize,
@@ -135,11 +135,13 @@ pub enum ReplayError {
         reason: String,
     },
     /// An intact episode file in another version of the file format (version 1 files predate the
-    /// clean mask counts): this build does not guess at its layout.
+    /// clean mask counts, version 2 the collection-time intrinsic rewards): this build does not
+    /// guess at its layout.
     #[error(
         "{path}: replay file format version {version}, but this build reads only version {supported} \
-         (version 2 added the clean mask counts of the visibility gate); start a new run directory, \
-         or resume this one with the build that wrote it"
+         (version 2 added the clean mask counts of the visibility gate, version 3 the intrinsic \
+         reward of each step, computed at collection time as the paper's Algorithm 1 does); start \
+         a new run directory, or resume this one with the build that wrote it"
     )]
     UnsupportedFormat {
         /// The file.
@@ -236,12 +238,12 @@ impl ReplaySpec {
         self.height as usize * self.mask_row_bytes()
     }
 
-    /// Bytes stored per frame: RGB, masks, clean mask counts, ee_pos, action, reward and discount
-    /// (22 132 for 84x84 with one concept and 4-d actions).
+    /// Bytes stored per frame: RGB, masks, clean mask counts, ee_pos, action, extrinsic and
+    /// intrinsic reward and discount (22 136 for 84x84 with one concept and 4-d actions).
     pub fn bytes_per_step(&self) -> usize {
         self.frame_bytes()
             + self.num_concepts * (self.packed_mask_bytes() + 4)
-            + 4 * (3 + self.action_dim + 2)
+            + 4 * (3 + self.action_dim + 3)
     }
 
     /// Memory the episode data of a full buffer takes, for episodes of `episode_steps` steps: each
@@ -260,7 +262,7 @@ impl ReplaySpec {
         let frames = num_steps.checked_add(1)?;
         let per_step = (self.frame_bytes())
             .checked_add(self.num_concepts.checked_mul(self.packed_mask_bytes().checked_add(4)?)?)?
-            .checked_add(self.action_dim.checked_add(5)?.checked_mul(4)?)?;
+            .checked_add(self.action_dim.checked_add(6)?.checked_mul(4)?)?;
         frames.checked_mul(per_step)
     }
 }
@@ -294,9 +296,10 @@ pub struct LoadReport {
 /// **Layout.** Each finished episode is one [`StoredEpisode`] holding its `T + 1` frames once (CHW
 /// u8; stacks are rebuilt when sampling, never stored), its given masks bit-packed by rows, the
 /// pixel count of each concept's clean (ground-truth) mask (a u32 per concept, for the clean
-/// visibility gate), and per-step `ee_pos`, action, reward and discount, with step 0 the reset
-/// step as DrQ-v2's `replay_buffer.py` stores it (zero action, reward 0, discount 1). A step takes
-/// [`ReplaySpec::bytes_per_step`] bytes: 22 132 at 84x84 with one concept.
+/// visibility gate), and per-step `ee_pos`, action, the env's reward, the intrinsic reward computed
+/// at collection time (paper, Algorithm 1) and discount, with step 0 the reset step as DrQ-v2's
+/// `replay_buffer.py` stores it (zero action, rewards 0, discount 1). A step takes
+/// [`ReplaySpec::bytes_per_step`] bytes: 22 136 at 84x84 with one concept.
 ///
 /// **Sampling** follows spec/algorithms.md section 1.6 exactly (see [`Batch`]); episodes shorter
 /// than `nstep` are kept but never sampled, and, as in DrQ-v2, the last `nstep - 1` actions of an
@@ -622,20 +625,28 @@ impl ReplayBuffer {
                 let masks_out = &mut masks_out[b * stack_mask_bytes..(b + 1) * stack_mask_bytes];
                 self.write_stack(episode, t, shift, rgb_out, masks_out, &mut scratch);
             }
-            // The clean counts of each stack's newest frame (of the unshifted frame: the gate asks
-            // whether the object is in view, not how much of it the crop kept).
+            // The clean and given counts of each stack's newest frame, of the unshifted frame: the
+            // gate asks whether the object is in view, not how much of it the crop kept.
             let counts = b * concepts..(b + 1) * concepts;
             batch.obs_clean_counts[counts.clone()].copy_from_slice(episode.clean_counts(idx - 1));
-            batch.next_obs_clean_counts[counts].copy_from_slice(episode.clean_counts(idx + nstep - 1));
+            batch.next_obs_clean_counts[counts.clone()].copy_from_slice(episode.clean_counts(idx + nstep - 1));
+            for (out, count) in batch.obs_given_counts[counts.clone()].iter_mut().zip(episode.given_counts(idx - 1)) {
+                *out = count;
+            }
+            for (out, count) in batch.next_obs_given_counts[counts].iter_mut().zip(episode.given_counts(idx + nstep - 1)) {
+                *out = count;
+            }
 
-            // algorithm: DrQ-v2 n-step reward and discount.
-            let mut reward = 0.0f32;
+            // algorithm: DrQ-v2 n-step reward and discount, over r_env + r_int (kept apart).
+            let (mut reward, mut intrinsic) = (0.0f32, 0.0f32);
             let mut discount = 1.0f32;
             for i in 0..nstep {
                 reward += discount * episode.reward(idx + i);
+                intrinsic += discount * episode.intrinsic_reward(idx + i);
                 discount *= episode.discount(idx + i) * spec.discount;
             }
             batch.reward[b] = reward;
+            batch.intrinsic_reward[b] = intrinsic;
             batch.discount[b] = discount;
             batch.action[b * action_dim..(b + 1) * action_dim].copy_from_slice(episode.action(idx));
             batch.ee_pos[3 * b..3 * b + 3].copy_from_slice(&episode.ee_pos(idx - 1));

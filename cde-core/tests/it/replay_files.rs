@@ -234,14 +234,16 @@ fn crc32(bytes: &[u8]) -> u32 {
     !crc
 }
 
-/// `bytes` of a format 2 file with one concept, rewritten as format 1 wrote it: no clean counts.
-fn as_format_1(bytes: &[u8], spec: &ReplaySpec, num_steps: usize) -> Vec<u8> {
-    const HEADER: usize = 44;
-    let frames_and_masks = (num_steps + 1) * (spec.frame_bytes() + spec.num_concepts * spec.packed_mask_bytes());
-    let clean = (num_steps + 1) * spec.num_concepts * 4;
-    let mut old = bytes[..HEADER + frames_and_masks].to_vec();
-    old[8..12].copy_from_slice(&1u32.to_le_bytes());
-    old.extend_from_slice(&bytes[HEADER + frames_and_masks + clean..bytes.len() - 4]);
+/// `bytes` of a format 3 file, rewritten as format 2 wrote it: no intrinsic rewards (the column
+/// between the env's rewards and the discounts).
+fn as_format_2(bytes: &[u8], num_steps: usize) -> Vec<u8> {
+    let body = &bytes[..bytes.len() - 4];
+    let column = 4 * (num_steps + 1);
+    let discounts_start = body.len() - column;
+    let intrinsic_start = discounts_start - column;
+    let mut old = body[..intrinsic_start].to_vec();
+    old[8..12].copy_from_slice(&2u32.to_le_bytes());
+    old.extend_from_slice(&body[discounts_start..]);
     let checksum = crc32(&old);
     old.extend_from_slice(&checksum.to_le_bytes());
     old
@@ -255,14 +257,14 @@ fn a_file_of_the_previous_format_is_reported_not_misread() {
     let victim = file_path(run.path(), "episode_000001_7.bin");
     let current = fs::read(&victim).unwrap();
     assert_eq!(crc32(&current[..current.len() - 4]).to_le_bytes(), current[current.len() - 4..], "the test's CRC is the file's");
-    let old = as_format_1(&current, &spec, 7);
+    let old = as_format_2(&current, 7);
     fs::write(&victim, &old).unwrap();
     let err = ReplayBuffer::load(spec.clone(), run.path()).unwrap_err();
-    assert!(matches!(err, ReplayError::UnsupportedFormat { version: 1, supported: 2, .. }), "{err}");
+    assert!(matches!(err, ReplayError::UnsupportedFormat { version: 2, supported: 3, .. }), "{err}");
     let message = err.to_string();
-    assert!(message.contains("episode_000001_7.bin") && message.contains("version 1") && message.contains("clean"), "{message}");
+    assert!(message.contains("episode_000001_7.bin") && message.contains("version 2") && message.contains("intrinsic"), "{message}");
 
-    // A damaged file whose version field reads 1 is damage, skipped like any other.
+    // A damaged file whose version field reads 2 is damage, skipped like any other.
     let mut damaged = old;
     let middle = damaged.len() / 2;
     damaged[middle] ^= 0x01;

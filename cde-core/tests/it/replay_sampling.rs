@@ -74,6 +74,78 @@ fn n_step_reward_and_discount_match_hand_computed_values() {
     assert_eq!(seen, expected.keys().copied().collect(), "every valid (episode, idx) is drawn");
 }
 
+/// Algorithm 1 stores `r_env_t + r_int_t` per step; the replay keeps the two apart and the n-step
+/// return sums both with the same discounts.
+#[test]
+fn n_step_return_sums_the_env_and_the_intrinsic_rewards() {
+    let mut buffer = ReplayBuffer::new(fixtures::spec(0, 3, 1_000)).unwrap();
+    let env = [1.0f32, 0.0, 2.0, 0.0, 5.0];
+    let intrinsic = [0.25f32, 0.5, 0.125, 0.0, 0.375];
+    let first = frame(0, 0);
+    let mut episode = buffer.start_episode(FrameRecord::new(&first, &[], fixtures::ee_pos(0, 0))).unwrap();
+    for t in 1..=env.len() {
+        let next = frame(0, t);
+        let record = FrameRecord::new(&next, &[], fixtures::ee_pos(0, t));
+        let terminal = t == env.len();
+        episode.push_with_intrinsic(&fixtures::action(0, t), env[t - 1], intrinsic[t - 1], terminal, record).unwrap();
+    }
+    let stored = buffer.finish_episode(episode).unwrap();
+    assert_eq!((stored.reward(3), stored.intrinsic_reward(3)), (2.0, 0.125));
+    assert_eq!((stored.reward(0), stored.intrinsic_reward(0)), (0.0, 0.0));
+
+    let gamma = 0.99f64;
+    let batch = buffer.sample(200, false, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+    let mut seen = BTreeSet::new();
+    for b in 0..batch.batch_size {
+        let (_, idx) = origin(&batch, b);
+        let by_hand = |rewards: &[f32]| (0..3).map(|i| gamma.powi(i) * f64::from(rewards[idx + i as usize - 1])).sum::<f64>();
+        let (env_sum, intrinsic_sum) = (by_hand(&env), by_hand(&intrinsic));
+        assert!((f64::from(batch.reward[b]) - env_sum).abs() < 1e-5, "idx {idx}: {} vs {env_sum}", batch.reward[b]);
+        assert!((f64::from(batch.intrinsic_reward[b]) - intrinsic_sum).abs() < 1e-5, "idx {idx}");
+        let total = f64::from(batch.reward[b] + batch.intrinsic_reward[b]);
+        let expected: f64 = (0..3).map(|i| gamma.powi(i) * f64::from(env[idx + i as usize - 1] + intrinsic[idx + i as usize - 1])).sum();
+        assert!((total - expected).abs() < 1e-5, "idx {idx}: {total} vs {expected}");
+        seen.insert(idx);
+    }
+    assert_eq!(seen.len(), 3, "idx 1..=3 all drawn");
+    // A non-finite intrinsic reward is refused before anything is stored.
+    let mut episode = buffer.start_episode(FrameRecord::new(&first, &[], [0.0; 3])).unwrap();
+    let err = episode.push_with_intrinsic(&[0.0, 0.0], 0.0, f32::NAN, false, FrameRecord::new(&first, &[], [0.0; 3])).unwrap_err();
+    assert!(matches!(err, ReplayError::NonFinite { what: "intrinsic reward", .. }), "{err}");
+    assert_eq!(episode.num_steps(), 0);
+}
+
+/// The given gate counts the stored mask, as acting does: the count a batch reports is the
+/// unshifted mask's for every shift, never the crop's.
+#[test]
+fn given_counts_are_the_unshifted_masks_for_every_shift() {
+    let num_concepts = 2;
+    let mut buffer = ReplayBuffer::new(fixtures::spec(num_concepts, 3, 10_000)).unwrap();
+    for episode in 0..3 {
+        add_episode(&mut buffer, episode, 8, false);
+    }
+    let plane = plane_len();
+    let mut crop_differed = false;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let batch = buffer.sample(256, true, &mut rng).unwrap();
+    for b in 0..batch.batch_size {
+        let (episode, idx) = origin(&batch, b);
+        for (t, counts, masks) in [
+            (idx - 1, &batch.obs_given_counts, batch.last_obs_masks()),
+            (idx + 2, &batch.next_obs_given_counts, batch.last_next_obs_masks()),
+        ] {
+            let stored = masks_of(&frame(episode, t), num_concepts);
+            for concept in 0..num_concepts {
+                assert_eq!(counts[b * num_concepts + concept], stored[concept].count(), "sample {b} concept {concept}");
+                let shifted = &masks[(b * num_concepts + concept) * plane..][..plane];
+                let crop_count = shifted.iter().filter(|&&m| m != 0).count() as u32;
+                crop_differed |= crop_count != stored[concept].count();
+            }
+        }
+    }
+    assert!(crop_differed, "some shift moved pixels in or out of the crop, so the test can tell the counts apart");
+}
+
 #[test]
 fn samples_never_cross_an_episode_end() {
     let mut buffer = ReplayBuffer::new(fixtures::spec(1, 3, 10_000)).unwrap();
