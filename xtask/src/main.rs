@@ -356,7 +356,8 @@ fn run_plot(args: PlotArgs) -> Result<()> {
         let positions = plot::read_ee_positions(run)?;
         let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
         let out = args.out.join(format!("heatmap_{name}.png"));
-        plot::plot_heatmap(&positions, &format!("{} / {} — end-effector positions", key.task, key.label()), &out)?;
+        let object = plot::read_concept_object(run);
+        plot::plot_heatmap(&positions, &format!("{} / {} — end-effector positions", key.task, key.label()), &out, object.as_ref())?;
         println!("wrote {}", out.display());
     }
     Ok(())

@@ -236,16 +236,37 @@ pub fn read_ee_positions(run_dir: &Path) -> Result<Vec<(f64, [f64; 3])>> {
     Ok((0..frame.len()).map(|i| (frame[i], [x[i], y[i], z[i]])).collect())
 }
 
-/// The paper's exploration heatmap: top-down (x, y) histograms of every end-effector position
-/// visited up to 33 %, 66 % and 100 % of training, side by side, on one colour scale per panel.
-pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path) -> Result<()> {
+/// Where the task's concept object is (`concept_object.json`, written by `xtask train` at its
+/// first reset): its name and the world position (m) of the point a hand acts on.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ConceptObject {
+    /// The concept's name, e.g. `microwave door handle`.
+    pub name: String,
+    /// World position (m) at the reset.
+    pub position_m: [f64; 3],
+}
+
+/// The file in a run directory that holds its [`ConceptObject`].
+pub const CONCEPT_OBJECT_FILE: &str = "concept_object.json";
+
+/// The run's [`ConceptObject`], if it was written (runs before it existed have none).
+pub fn read_concept_object(run_dir: &Path) -> Option<ConceptObject> {
+    let text = std::fs::read_to_string(run_dir.join(CONCEPT_OBJECT_FILE)).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// The paper's exploration heatmap: top-down (x, y) histograms of the end-effector positions
+/// visited in the first, middle and last third of training (early, middle, late stage), side by
+/// side, on one colour scale per panel, with the concept object marked where it is known.
+pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path, object: Option<&ConceptObject>) -> Result<()> {
     const BINS: usize = 40;
     if positions.is_empty() {
         bail!("no end-effector positions to plot");
     }
     let last = positions.iter().map(|p| p.0).fold(0.0, f64::max);
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
-    for (_, p) in positions {
+    let marked = object.map(|o| [o.position_m[0], o.position_m[1], o.position_m[2]]);
+    for p in positions.iter().map(|(_, p)| p).chain(marked.as_ref()) {
         for axis in 0..2 {
             lo[axis] = lo[axis].min(p[axis]);
             hi[axis] = hi[axis].max(p[axis]);
@@ -261,15 +282,17 @@ pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path) -> R
     root.fill(&WHITE).map_err(err)?;
     let (header, body) = root.split_vertically(40);
     header.titled(title, ("sans-serif", 24)).map_err(err)?;
-    for (panel, fraction) in body.split_evenly((1, 3)).iter().zip([1.0 / 3.0, 2.0 / 3.0, 1.0]) {
+    let stages = [("early", 0.0, 1.0 / 3.0), ("middle", 1.0 / 3.0, 2.0 / 3.0), ("late", 2.0 / 3.0, 1.0)];
+    for (panel, (stage, from, to)) in body.split_evenly((1, 3)).iter().zip(stages) {
         let mut counts = vec![0u32; BINS * BINS];
-        for (_, p) in positions.iter().filter(|(frame, _)| *frame <= last * fraction + 0.5) {
+        let in_stage = |frame: f64| (from == 0.0 || frame > last * from + 0.5) && frame <= last * to + 0.5;
+        for (_, p) in positions.iter().filter(|(frame, _)| in_stage(*frame)) {
             let bin = |axis: usize| (((p[axis] - lo[axis]) / (hi[axis] - lo[axis]) * BINS as f64) as usize).min(BINS - 1);
             counts[bin(1) * BINS + bin(0)] += 1;
         }
         let peak = counts.iter().copied().max().unwrap_or(1).max(1) as f64;
         let mut chart = ChartBuilder::on(panel)
-            .caption(format!("{:.0}% of training", fraction * 100.0), ("sans-serif", 18))
+            .caption(format!("{stage} ({:.0}-{:.0}% of training)", from * 100.0, to * 100.0), ("sans-serif", 18))
             .margin(8)
             .x_label_area_size(30)
             .y_label_area_size(45)
@@ -286,6 +309,13 @@ pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path) -> R
                 Rectangle::new([(lo[0] + bx * dx, lo[1] + by * dy), (lo[0] + (bx + 1.0) * dx, lo[1] + (by + 1.0) * dy)], color.filled())
             }))
             .map_err(err)?;
+        if let Some(object) = object {
+            let at = (object.position_m[0], object.position_m[1]);
+            chart.draw_series(std::iter::once(Cross::new(at, 9, RED.stroke_width(3)))).map_err(err)?;
+            chart
+                .draw_series(std::iter::once(Text::new(object.name.clone(), at, ("sans-serif", 13).into_font().color(&RED))))
+                .map_err(err)?;
+        }
     }
     root.present().map_err(err)?;
     Ok(())
@@ -357,7 +387,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let positions: Vec<_> = (0..300).map(|i| (i as f64, [(i as f64 * 0.01).sin() * 0.2, (i as f64 * 0.013).cos() * 0.2, 1.0])).collect();
         let out = dir.path().join("heatmap.png");
-        plot_heatmap(&positions, "microwave / cde", &out).unwrap();
+        plot_heatmap(&positions, "microwave / cde", &out, None).unwrap();
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
+        let object = ConceptObject { name: "microwave door handle".into(), position_m: [0.5, 0.5, 1.6] };
+        let marked = dir.path().join("marked.png");
+        plot_heatmap(&positions, "microwave / cde", &marked, Some(&object)).unwrap();
+        assert_ne!(std::fs::read(&out).unwrap(), std::fs::read(&marked).unwrap(), "the object's marker is drawn");
     }
 }

@@ -319,6 +319,7 @@ impl Workspace {
             if episode.is_none() {
                 let seed = self.episode_seed(self.state.global_episode);
                 let obs = self.env.reset(seed)?;
+                self.write_concept_object()?;
                 self.masks.reset(seed)?;
                 let given = self.masks.masks(&obs.rgb, &obs.masks)?;
                 let clean = clean_counts(&obs.masks);
@@ -431,6 +432,20 @@ impl Workspace {
             out_of_time,
             last_eval_success: self.state.last_eval_success,
         })
+    }
+
+    /// Writes where the concept object is (for the heatmaps' marker), once per run directory.
+    fn write_concept_object(&self) -> Result<()> {
+        let path = self.run_dir.join(crate::plot::CONCEPT_OBJECT_FILE);
+        if path.exists() {
+            return Ok(());
+        }
+        let state = self.env.privileged();
+        let object = crate::plot::ConceptObject {
+            name: self.env.spec().concepts.join(", "),
+            position_m: state.grasp_point_m.to_array().map(f64::from),
+        };
+        write_atomic(&path, &serde_json::to_vec_pretty(&object)?)
     }
 
     fn log_train(&mut self, row: &[(String, f64)]) -> Result<()> {

@@ -45,6 +45,9 @@ fn repeated_updates_on_a_fixed_batch_drive_the_critic_loss_down() {
 fn intrinsic_rewards_stay_in_range() {
     let mut config = small_config(Method::Cde);
     config.cde.gamma = 0.3;
+    // With update-time rewards the batch's reconstruction reward is the whole intrinsic reward
+    // (collect-time ones arrive through the batch: tests/it/collection.rs).
+    config.intrinsic_timing = cde_agents::IntrinsicTiming::Update;
     for metrics in run(&config, 2, 3) {
         let reward = metrics.get("cde/reconstruction_reward").unwrap();
         assert!((0.0..=0.3).contains(&reward), "{reward}");

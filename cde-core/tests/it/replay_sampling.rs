@@ -389,8 +389,9 @@ fn spec_validation_names_the_field() {
 #[test]
 fn memory_accounting_matches_the_per_step_size() {
     let spec = fixtures::spec(1, 3, 10_000);
-    // 12x12: 432 frame bytes, 12 rows x 2 bytes of mask, a u32 clean count, 4 * (3 + 2 + 2) floats.
-    assert_eq!(spec.bytes_per_step(), 432 + 24 + 4 + 28);
+    // 12x12: 432 frame bytes, 12 rows x 2 bytes of mask, a u32 clean count, 4 * (3 + 2 + 3)
+    // floats (ee_pos, action, env reward, intrinsic reward, discount).
+    assert_eq!(spec.bytes_per_step(), 432 + 24 + 4 + 32);
     let mut buffer = ReplayBuffer::new(spec.clone()).unwrap();
     for episode in 0..4 {
         add_episode(&mut buffer, episode, 9, false);
