@@ -309,6 +309,7 @@ impl Workspace {
         let (mut interrupted, mut out_of_time) = (false, false);
         let mut batch = cde_core::Batch::default();
         let mut timing = Timing::default();
+        let mut measures = EpisodeMeasures::default();
 
         while self.state.global_step < num_train_steps {
             if stop.load(Ordering::SeqCst) {
@@ -327,6 +328,7 @@ impl Workspace {
                 episode = Some(self.replay.start_episode(record)?);
                 stack.reset(obs.rgb, given, clean);
                 (episode_reward, episode_intrinsic, episode_success, episode_start) = (0.0, 0.0, false, Instant::now());
+                measures = EpisodeMeasures::start(&self.env.privileged());
             }
             if self.state.global_step % run.eval_every_steps() == 0 && run.num_eval_episodes > 0 {
                 let clock = Instant::now();
@@ -366,6 +368,7 @@ impl Workspace {
             episode_reward += f64::from(step.reward);
             episode_intrinsic += f64::from(intrinsic);
             episode_success |= step.info.success;
+            measures.observe(&self.env.privileged(), &clean);
             self.state.global_step += 1;
             steps_since += 1;
             let frame = self.global_frame() as f64;
@@ -402,6 +405,7 @@ impl Workspace {
                     ("total_time".to_owned(), self.total_time_s()),
                     ("buffer_size".to_owned(), self.replay.num_transitions() as f64),
                 ];
+                row.extend(measures.columns());
                 row.extend(metrics_sum.iter().map(|(name, total)| (name.clone(), total / metrics_count.max(1) as f64)));
                 timing.store_and_log += lap(&mut clock);
                 row.extend(std::mem::take(&mut timing).columns());
@@ -592,6 +596,48 @@ pub fn run_episode(
         if done {
             return Ok(outcome);
         }
+    }
+}
+
+/// How one training episode explored, from the env's ground truth, so exploration shows in the
+/// curves before any success does: the fraction of steps with the concept object in view (its
+/// ground-truth mask has at least [`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`] pixels), the
+/// minimum and mean distance from the tool point to the object's grasp point, and how far the
+/// task's joint moved from its reset value at most (rad for doors, knobs and levers, m for the
+/// slide and the cube's height).
+#[derive(Debug, Default)]
+struct EpisodeMeasures {
+    steps: u64,
+    visible: u64,
+    min_distance_m: f64,
+    sum_distance_m: f64,
+    start_q: f32,
+    max_travel: f64,
+}
+
+impl EpisodeMeasures {
+    fn start(state: &cde_envs::PrivilegedState) -> EpisodeMeasures {
+        EpisodeMeasures { min_distance_m: f64::INFINITY, start_q: state.object_q, ..EpisodeMeasures::default() }
+    }
+
+    /// One step's state and the clean pixel count of each concept in its frame.
+    fn observe(&mut self, state: &cde_envs::PrivilegedState, clean_counts: &[u32]) {
+        let distance = f64::from(state.tcp_m.distance(state.grasp_point_m));
+        self.steps += 1;
+        self.visible += u64::from(clean_counts.iter().any(|&c| c >= cde_core::PAPER_VISIBILITY_THRESHOLD_PX));
+        self.min_distance_m = self.min_distance_m.min(distance);
+        self.sum_distance_m += distance;
+        self.max_travel = self.max_travel.max(f64::from((state.object_q - self.start_q).abs()));
+    }
+
+    fn columns(&self) -> Vec<(String, f64)> {
+        let steps = self.steps.max(1) as f64;
+        vec![
+            ("episode_visible_fraction".to_owned(), self.visible as f64 / steps),
+            ("episode_min_distance_m".to_owned(), self.min_distance_m),
+            ("episode_mean_distance_m".to_owned(), self.sum_distance_m / steps),
+            ("episode_object_travel".to_owned(), self.max_travel),
+        ]
     }
 }
 

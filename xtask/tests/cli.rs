@@ -199,7 +199,17 @@ fn a_wall_clock_budget_stops_between_episodes_and_resume_finishes_the_run() {
     assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0, 60.0, 90.0, 120.0]);
     assert_eq!(read_column(&run_dir.join("eval.csv"), "frame"), [0.0, 60.0, 120.0]);
     // Both parts of the reward and the loop's timing are logged per episode.
-    for column in ["episode_reward", "episode_intrinsic_reward", "timing/update_s", "timing/env_s", "timing/intrinsic_s"] {
+    for column in [
+        "episode_reward",
+        "episode_intrinsic_reward",
+        "timing/update_s",
+        "timing/env_s",
+        "timing/intrinsic_s",
+        "episode_visible_fraction",
+        "episode_min_distance_m",
+        "episode_mean_distance_m",
+        "episode_object_travel",
+    ] {
         assert!(read_column(&run_dir.join("train.csv"), column).iter().all(|v| v.is_finite() && *v >= 0.0), "{column}");
     }
     assert!(read_column(&run_dir.join("train.csv"), "episode_intrinsic_reward").iter().all(|r| *r > 0.0), "CDE pays r_int at collection");

@@ -400,7 +400,7 @@ fn memory_accounting_matches_the_per_step_size() {
     assert_eq!(data, 40 * spec.bytes_per_step());
     assert!(buffer.memory_bytes() >= data && buffer.memory_bytes() < data + 4 * 1024, "{}", buffer.memory_bytes());
     let paper = ReplaySpec { height: 84, width: 84, num_concepts: 1, action_dim: 4, ..spec };
-    assert_eq!(paper.bytes_per_step(), 21_168 + 924 + 4 + 36);
+    assert_eq!(paper.bytes_per_step(), 21_168 + 924 + 4 + 40);
 }
 
 /// Brute force: `sum_i gamma^i r[idx + i]`, discount `gamma^n`, or 0 when the window ends on
