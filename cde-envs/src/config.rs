@@ -29,6 +29,36 @@ pub enum RewardMode {
     Once,
 }
 
+/// Which reward the env pays: the paper's sparse success reward, or a dense one for checking a
+/// training pipeline.
+///
+/// `dense` is a **pipeline-checking tool, never the paper's setting** (CDE trains on the sparse
+/// reward): an agent that cannot learn a task from it has a bug in its plumbing, not in its
+/// exploration. Both read the same privileged state as the scripted policies and the
+/// [`ExplorationMeasures`](crate::ExplorationMeasures): `d`, the distance from the tool point to
+/// the concept object's grasp point (m), and `progress` in `[0, 1]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Shaping {
+    /// The sparse success reward alone, paid as [`EnvConfig::reward`] says (the paper's setting).
+    #[default]
+    Sparse,
+    /// The sparse reward `r_sparse` (as [`EnvConfig::reward`] pays it) with shaping terms, where
+    /// `reach = 1 - tanh(10 d)` (1 at the grasp point, 0.24 at 10 cm, about 0 beyond 30 cm):
+    ///
+    /// - **kitchen** (microwave, knob, switch, cabinet): `r = r_sparse + 0.25 reach +
+    ///   0.5 progress`. A step outside the success band pays at most 0.75, less than a successful
+    ///   step's 1, so success stays the best state; with `reward = "per_step"` a step in the band
+    ///   pays 1.5 to 1.75.
+    /// - **lift**: robosuite's staged reward with `reward_shaping=True` and `reward_scale=1`
+    ///   [RS-lift `Lift.reward`]: `r = r_sparse` on a successful step, else
+    ///   `r = (reach + 0.25 grasp) / 2.25`, where `d` is measured to the cube centre and `grasp`
+    ///   is 1 while both fingers touch the cube (robosuite's `_check_grasp`). The lifting stage is
+    ///   the success itself: 2.25 unscaled, 1 after the scale 1/2.25, so with the default
+    ///   `reward = "per_step"` this is robosuite's shaped reward exactly.
+    Dense,
+}
+
 /// An axis-aligned box in world coordinates (m) that clamps the end-effector target.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -124,7 +154,9 @@ pub struct EnvConfig {
     /// physics is 1.8x slower for no gain in the tests.
     pub solver_iterations: usize,
     /// Largest end-effector displacement per step (m) for an action component of 1. `None`:
-    /// kitchen 0.03 (spec 3.6: 0.02-0.03 m at 12.5 Hz), Lift 0.03.
+    /// kitchen 0.03 (spec 3.6: 0.02-0.03 m at 12.5 Hz), Lift 0.03 (robosuite's OSC_POSITION
+    /// moves 0.05, spec 5; measured: at 0.05 the scripted Lift grasp loses the cube on 1 of 20
+    /// seeds, see `LIFT_MAX_DISPLACEMENT_M` in `tasks/lift.rs`).
     pub max_displacement_m: Option<f32>,
     /// The end-effector target is kept this close to the measured end-effector (m), so a blocked
     /// arm does not wind up a target far away. `None`: twice `max_displacement_m`.
@@ -135,6 +167,9 @@ pub struct EnvConfig {
     pub workspace: Option<WorkspaceBox>,
     /// Reward payment (per step in success, or once).
     pub reward: RewardMode,
+    /// `"sparse"` (default, the paper's) or `"dense"` (a pipeline check only, never the paper's
+    /// setting): see [`Shaping`] for the formulas and their scale.
+    pub shaping: Shaping,
     /// End the episode (`terminated`) on the first successful step. PSL: no early termination.
     pub terminate_on_success: bool,
     /// Steps per episode before `truncated`. `None`: the task's (kitchen 280, Lift 250).
@@ -170,6 +205,7 @@ impl Default for EnvConfig {
             target_leash_m: None,
             workspace: None,
             reward: RewardMode::PerStep,
+            shaping: Shaping::Sparse,
             terminate_on_success: false,
             episode_steps: None,
             knob: Burner::Top,
@@ -203,6 +239,7 @@ pub(crate) struct ResolvedConfig {
     pub target_leash_m: f32,
     pub workspace: WorkspaceBox,
     pub reward: RewardMode,
+    pub shaping: Shaping,
     pub terminate_on_success: bool,
     pub episode_steps: u32,
     pub knob: Burner,
@@ -241,6 +278,7 @@ impl EnvConfig {
             target_leash_m: self.target_leash_m.unwrap_or(2.0 * max_displacement_m),
             workspace: self.workspace.unwrap_or(defaults.workspace),
             reward: self.reward,
+            shaping: self.shaping,
             terminate_on_success: self.terminate_on_success,
             episode_steps: self.episode_steps.unwrap_or(defaults.episode_steps),
             knob: self.knob,
@@ -415,5 +453,21 @@ mod tests {
             serde_json::from_str(r#"{"knob": "bottom", "reward": "once"}"#).unwrap();
         assert_eq!(cfg.knob, Burner::Bottom);
         assert_eq!(cfg.reward, RewardMode::Once);
+    }
+
+    #[test]
+    fn shaping_reads_sparse_or_dense_and_names_the_choices_otherwise() {
+        assert_eq!(EnvConfig::default().shaping, Shaping::Sparse);
+        let cfg: EnvConfig = serde_json::from_str(r#"{"shaping": "dense"}"#).unwrap();
+        assert_eq!(cfg.shaping, Shaping::Dense);
+        let resolved = cfg.resolve(&kitchen_defaults()).unwrap();
+        assert_eq!(resolved.shaping, Shaping::Dense);
+        let err = serde_json::from_str::<EnvConfig>(r#"{"shaping": "shaped"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown variant `shaped`") && err.contains("`sparse` or `dense`"),
+            "{err}"
+        );
     }
 }

@@ -7,10 +7,11 @@ use cde_render::{Frame, Renderer, Scene};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{EnvConfig, ResolvedConfig, RewardMode};
+use crate::config::{EnvConfig, ResolvedConfig, RewardMode, Shaping};
 use crate::controller::EeController;
 use crate::error::{Error, Result};
 use crate::policy::{PrivilegedState, ScriptedPolicy};
+use crate::reward::ExplorationMeasures;
 use crate::snapshot::{MeshTable, RenderContext, scene, wrist_camera};
 use crate::tasks::{ObjectState, Task, TaskWorld, task};
 
@@ -72,6 +73,7 @@ struct Episode {
     succeeded: bool,
     success: bool,
     blown_up: bool,
+    measures: ExplorationMeasures,
 }
 
 /// What one step did to the physics, before any frame is drawn.
@@ -106,6 +108,7 @@ impl TaskEnv {
         let concept_ids = task.concept_object_ids();
         let tw = template.clone();
         let controller = EeController::new(&cfg, &tw.franka, &tw.world);
+        let measures = measure(task.as_ref(), &tw, &tw.object.measure(&tw.world));
         let episode = Episode {
             tw,
             controller,
@@ -113,6 +116,7 @@ impl TaskEnv {
             succeeded: false,
             success: false,
             blown_up: false,
+            measures,
         };
         TaskEnv {
             task,
@@ -165,6 +169,15 @@ impl TaskEnv {
         }
     }
 
+    /// The exploration measures of the current state (after the last `reset` or `step`): the
+    /// tool point's distance to the concept object's grasp point (m) and the task coordinate's
+    /// progress towards the success threshold in `[0, 1]`; see [`ExplorationMeasures`]. From the
+    /// same ground truth as [`TaskEnv::privileged`], never shown to the agent. A blown-up state
+    /// reads an infinite distance and no progress.
+    pub fn measures(&self) -> ExplorationMeasures {
+        self.episode.measures
+    }
+
     /// The scripted reference policy of this env's task and config (e.g. the configured burner).
     pub fn scripted_policy(&self) -> Box<dyn ScriptedPolicy> {
         self.task.scripted_policy()
@@ -198,6 +211,7 @@ impl TaskEnv {
         let controller = EeController::new(&self.cfg, &tw.franka, &tw.world);
         let object = tw.object.measure(&tw.world);
         let success = self.task.is_success(&object);
+        let measures = measure(self.task.as_ref(), &tw, &object);
         self.episode = Episode {
             tw,
             controller,
@@ -205,6 +219,7 @@ impl TaskEnv {
             succeeded: success,
             success,
             blown_up: false,
+            measures,
         };
         self.is_reset = true;
     }
@@ -251,9 +266,22 @@ impl TaskEnv {
         let first_success = success && !ep.succeeded;
         ep.success = success;
         ep.succeeded |= success;
-        let reward = match self.cfg.reward {
+        let sparse = match self.cfg.reward {
             RewardMode::PerStep => f32::from(u8::from(success)),
             RewardMode::Once => f32::from(u8::from(first_success)),
+        };
+        ep.measures = if ep.blown_up {
+            ExplorationMeasures::BLOWN_UP
+        } else {
+            measure(self.task.as_ref(), &ep.tw, &object)
+        };
+        let reward = match self.cfg.shaping {
+            Shaping::Sparse => sparse,
+            // A blown-up step pays nothing, as in the sparse case.
+            Shaping::Dense if ep.blown_up => 0.0,
+            Shaping::Dense => self
+                .task
+                .dense_reward(sparse, success, &ep.measures, &ep.tw),
         };
         let terminated = success && self.cfg.terminate_on_success;
         let truncated = !terminated && (ep.blown_up || ep.step >= self.cfg.episode_steps);
@@ -337,6 +365,17 @@ impl TaskEnv {
     }
 }
 
+/// The exploration measures of a task world whose object measured `object`.
+fn measure(task: &dyn Task, tw: &TaskWorld, object: &ObjectState) -> ExplorationMeasures {
+    let tcp = tw
+        .franka
+        .kinematics
+        .forward(&tw.franka.joint_positions(&tw.world))
+        .tcp
+        .as_vec3();
+    ExplorationMeasures::new(tcp, object.grasp_point, task.progress(object))
+}
+
 fn object_is_finite(object: &ObjectState) -> bool {
     object.q.is_finite() && object.position.is_finite()
 }
@@ -401,6 +440,24 @@ mod tests {
                 .info
                 .physics_blowup
         );
+    }
+
+    #[test]
+    fn a_blown_up_dense_step_pays_nothing_and_reads_no_progress() {
+        let cfg = EnvConfig {
+            shaping: Shaping::Dense,
+            ..EnvConfig::without_render()
+        };
+        let mut env = make_env("lift", &cfg, None).unwrap();
+        env.reset(3).unwrap();
+        assert!(env.measures().object_distance_m.is_finite());
+        let world = env.world_mut_for_test();
+        let (handle, _) = world.bodies.iter().find(|(_, rb)| rb.is_dynamic()).unwrap();
+        world.bodies[handle].set_linvel(Vec3::splat(f32::NAN), true);
+        let step = env.step(&Action::new(vec![0.0; 4])).unwrap();
+        assert!(step.info.physics_blowup);
+        assert_eq!(step.reward, 0.0);
+        assert_eq!(env.measures(), ExplorationMeasures::BLOWN_UP);
     }
 
     #[test]

@@ -261,6 +261,8 @@ pub struct Franka {
     pub(crate) links: [RigidBodyHandle; ARM_DOF],
     pub(crate) joints: [Joint1; ARM_DOF],
     pub(crate) finger_joints: [Joint1; 2],
+    /// The fingers' pad colliders, `+y` finger first (for grasp tests).
+    pub(crate) finger_colliders: [ColliderHandle; 2],
     servo_stiffness: f32,
     servo_damping: f32,
     finger_force_n: f32,
@@ -374,6 +376,7 @@ impl Franka {
         // Fingers: slides along the hand's +y and -y; coordinate 0 = closed, 0.04 = open.
         let zero_link7 = zero.links[ARM_DOF - 1];
         let mut finger_joints = Vec::with_capacity(2);
+        let mut finger_colliders = Vec::with_capacity(2);
         for side in [1.0f32, -1.0] {
             let finger_frame_in_link7 =
                 hand * DAffine3::from_translation(DVec3::new(0.0, 0.0, FINGER_BASE_M as f64));
@@ -384,7 +387,7 @@ impl Franka {
                     .gravity_scale(0.0)
                     .can_sleep(false),
             );
-            world.add_part(
+            let pad = world.add_part(
                 body,
                 Part {
                     geometry: Geometry::Cuboid {
@@ -415,6 +418,7 @@ impl Franka {
                 handle,
                 axis: JointAxis::LinX,
             });
+            finger_colliders.push(pad);
         }
 
         let omega = arm.servo_frequency_rad_s;
@@ -423,6 +427,7 @@ impl Franka {
             links,
             joints: joints.try_into().expect("seven arm joints"),
             finger_joints: finger_joints.try_into().expect("two finger joints"),
+            finger_colliders: finger_colliders.try_into().expect("two finger colliders"),
             servo_stiffness: omega * omega,
             servo_damping: 2.0 * omega,
             finger_force_n: arm.finger_force_n,

@@ -11,7 +11,9 @@
 //! Principal types: [`TaskEnv`] (one env, a [`cde_core::Env`]), built by [`make_env`];
 //! [`BatchEnv`] (a [`cde_core::VecEnv`] stepping N envs on rayon and rendering them in one batch),
 //! built by [`make_vec_env`]; [`EnvConfig`] (every knob, serde); [`PrivilegedState`] and
-//! [`ScriptedPolicy`] (ground truth and the reference solves, [`scripted_policy`]).
+//! [`ScriptedPolicy`] (ground truth and the reference solves, [`scripted_policy`]);
+//! [`ExplorationMeasures`] (per step, from the same ground truth: the hand's distance to the
+//! concept object and the task's progress towards success, for logging exploration).
 //!
 //! # Model choices
 //!
@@ -22,7 +24,8 @@
 //!   `max_displacement_m` (3 cm) per step, is clamped to the workspace box and leashed to the hand;
 //!   the hand orientation is held at the reset orientation; damped-least-squares IK (with a
 //!   null-space pull to the reset posture) gives joint targets that implicit PD servos track,
-//!   ramped over the physics substeps. Gripper -1 open, +1 closed.
+//!   ramped over the physics substeps. Gripper -1 open, +1 closed. Lift keeps 3 cm rather than
+//!   robosuite's 5 cm, measured: at 5 cm the scripted grasp loses the cube on 1 of 20 seeds.
 //! - **Timing**: kitchen 0.08 s per step (12.5 Hz, the kitchen's 40 x 2 ms), Lift 0.05 s (20 Hz,
 //!   robosuite); both as physics steps of 10 ms (8 and 5 per step), each with 2 Rapier solver
 //!   substeps (5 ms). Measured choice: every scripted solve and the Lift grasp hold at this rate,
@@ -36,8 +39,9 @@
 //! references reset deterministically); the microwave task starts with the hand pitched 35
 //! degrees down (`reset_pitch_deg`), because with the kitchen's init orientation held the handle
 //! is out of reach; the knob task turns the top burner (`knob`); reward is 1 per successful step
-//! (`reward`), no early termination (`terminate_on_success`); Lift episodes last 250 steps
-//! (`episode_steps`). Scene details the sources leave open (fixed, not config): the knobs and
+//! (`reward`) and nothing else (`shaping`; `"dense"` adds reaching and progress terms, a
+//! pipeline check, never the paper's setting); no early termination (`terminate_on_success`);
+//! Lift episodes last 250 steps (`episode_steps`). Scene details the sources leave open (fixed, not config): the knobs and
 //! the light switch sit on a stove front at `y = 0.69` m reaching z 2.40 m; a knob's grip bar is
 //! vertical at angle 0; knobs 1 and 3, the hinge-cabinet doors are fixed; the microwave door and
 //! the slide door weigh 1 kg; the kettle and the burner/light display followers are left out; the
@@ -74,17 +78,19 @@ mod franka;
 mod kinematics;
 mod kitchen;
 mod policy;
+mod reward;
 mod rollouts;
 mod snapshot;
 mod tasks;
 mod vec_env;
 mod world;
 
-pub use config::{ArmConfig, Burner, CameraConfig, EnvConfig, RewardMode, WorkspaceBox};
+pub use config::{ArmConfig, Burner, CameraConfig, EnvConfig, RewardMode, Shaping, WorkspaceBox};
 pub use env::{TaskEnv, make_env, scripted_policy};
 pub use error::{Error, Result};
 pub use kinematics::{ForwardKinematics, IkParams, IkSolution, PandaKinematics};
 pub use policy::{PrivilegedState, ScriptedPolicy};
+pub use reward::ExplorationMeasures;
 pub use rollouts::{record_rollouts, record_rollouts_with};
 pub use snapshot::wrist_camera_pose;
 pub use vec_env::{BatchEnv, make_vec_env};

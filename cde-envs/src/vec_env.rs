@@ -11,6 +11,7 @@ use crate::config::EnvConfig;
 use crate::env::{TaskEnv, render_context};
 use crate::error::Error;
 use crate::policy::PrivilegedState;
+use crate::reward::ExplorationMeasures;
 use crate::tasks::task;
 
 /// N envs of one task behind `cde_core::VecEnv`. They share one renderer and one set of meshes;
@@ -62,6 +63,12 @@ impl BatchEnv {
     /// Ground truth of env `index`.
     pub fn privileged(&self, index: usize) -> cde_core::Result<PrivilegedState> {
         Ok(self.env(index)?.privileged())
+    }
+
+    /// The exploration measures of env `index` after its last reset or step
+    /// ([`TaskEnv::measures`]).
+    pub fn measures(&self, index: usize) -> cde_core::Result<ExplorationMeasures> {
+        Ok(self.env(index)?.measures())
     }
 
     /// Env `index` (read-only).

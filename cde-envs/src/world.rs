@@ -250,6 +250,14 @@ impl World {
         })
     }
 
+    /// Whether two colliders touch: the narrow phase of the last step holds an active contact
+    /// between them.
+    pub fn is_touching(&self, a: ColliderHandle, b: ColliderHandle) -> bool {
+        self.narrow_phase
+            .contact_pair(a, b)
+            .is_some_and(|pair| pair.has_any_active_contact())
+    }
+
     /// Inserts a body.
     pub fn add_body(&mut self, body: impl Into<RigidBody>) -> RigidBodyHandle {
         self.bodies.insert(body)

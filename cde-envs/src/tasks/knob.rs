@@ -13,6 +13,7 @@ use glam::Vec3;
 
 use super::{
     ObjectState, Task, TaskObject, TaskWorld, build_kitchen_world, kitchen_band, kitchen_defaults,
+    kitchen_progress,
 };
 use crate::config::{Burner, ResolvedConfig, TaskDefaults};
 use crate::kitchen::KNOB_BAR_Z_M;
@@ -61,6 +62,10 @@ impl Task for Knob {
 
     fn is_success(&self, object: &ObjectState) -> bool {
         kitchen_band(object.q, &self.goal(), Some(BURNER_COUPLING))
+    }
+
+    fn progress(&self, object: &ObjectState) -> f32 {
+        kitchen_progress(object.q, &self.goal(), Some(BURNER_COUPLING))
     }
 
     fn concept_object_ids(&self) -> Vec<Vec<u16>> {

@@ -14,6 +14,7 @@ use super::{ObjectState, Task, TaskObject, TaskWorld, base_pose, perturb_arm, un
 use crate::config::{ResolvedConfig, TaskDefaults, WorkspaceBox};
 use crate::franka::{FINGER_MAX_M, Franka};
 use crate::policy::{CLOSED, Leg, OPEN, PrivilegedState, ScriptedPolicy, hold};
+use crate::reward::{self, ExplorationMeasures};
 use crate::world::{Geometry, Paint, Part, Visual, World, groups, object_ids};
 
 /// Table top height (m) [RS-lift table_offset].
@@ -43,6 +44,15 @@ const CUBE_DENSITY: f32 = 1000.0;
 const CUBE_FRICTION: f32 = 1.0;
 /// Success: cube centre above the table top by this much (m) [RS-lift _check_success].
 const SUCCESS_LIFT_M: f32 = 0.04;
+/// Largest target displacement per step (m): 0.03, not robosuite OSC_POSITION's 0.05 m per
+/// policy step (spec 5), measured (issue 12 item 4; 10 ms physics steps, 2 solver substeps,
+/// scripted solve on seeds 0-19): at 0.03 every seed grasps, lifts and still holds the cube at
+/// the end of the episode (first success at step 18-27, mean 21.9); at 0.05, on seed 6 the hand
+/// swings 2 cm sideways past its pre-grasp point and the closing fingers then squeeze the cube
+/// out sideways (the episode's one "successful" step is the cube tumbling past 0.84 m), so only
+/// 19 of 20 hold it, and the solve is no faster (first success at step 13-26, mean 22.3). A
+/// slower final approach in the scripted policy might allow 0.05; not tried.
+const LIFT_MAX_DISPLACEMENT_M: f32 = 0.03;
 
 const TABLE_PAINT: Paint = Paint::matte(0.62, 0.52, 0.40);
 const CUBE_PAINT: Paint = Paint::matte(0.85, 0.10, 0.10);
@@ -58,7 +68,7 @@ impl Task for Lift {
         TaskDefaults {
             control_period_s: 0.05,
             physics_substeps: 5,
-            max_displacement_m: 0.03,
+            max_displacement_m: LIFT_MAX_DISPLACEMENT_M,
             workspace: WorkspaceBox {
                 min_m: [-0.35, -0.35, 0.81],
                 max_m: [0.35, 0.35, 1.25],
@@ -204,6 +214,25 @@ impl Task for Lift {
         object.q > LIFT_TABLE_TOP_Z_M + SUCCESS_LIFT_M
     }
 
+    /// The cube centre from resting on the table (table top + half-size) to the success height.
+    fn progress(&self, object: &ObjectState) -> f32 {
+        reward::progress_between(
+            object.q,
+            LIFT_TABLE_TOP_Z_M + object.size_m,
+            LIFT_TABLE_TOP_Z_M + SUCCESS_LIFT_M,
+        )
+    }
+
+    fn dense_reward(
+        &self,
+        sparse: f32,
+        success: bool,
+        measures: &ExplorationMeasures,
+        tw: &TaskWorld,
+    ) -> f32 {
+        reward::lift_dense(sparse, success, measures, is_grasping(tw))
+    }
+
     fn concept_object_ids(&self) -> Vec<Vec<u16>> {
         vec![vec![object_ids::CUBE]]
     }
@@ -211,6 +240,17 @@ impl Task for Lift {
     fn scripted_policy(&self) -> Box<dyn ScriptedPolicy> {
         Box::new(LiftPolicy::default())
     }
+}
+
+/// robosuite's `_check_grasp` for the Panda gripper: both finger pads touch the cube.
+fn is_grasping(tw: &TaskWorld) -> bool {
+    let TaskObject::Cube { collider, .. } = &tw.object else {
+        unreachable!("the Lift task object is the cube")
+    };
+    tw.franka
+        .finger_colliders
+        .iter()
+        .all(|&pad| tw.world.is_touching(pad, *collider))
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -9,6 +9,7 @@ use glam::Vec3;
 use super::knob::PushPolicy;
 use super::{
     ObjectState, Task, TaskObject, TaskWorld, build_kitchen_world, kitchen_band, kitchen_defaults,
+    kitchen_progress,
 };
 use crate::config::{ResolvedConfig, TaskDefaults};
 use crate::kitchen::{SWITCH_LEVER_AXIS, SWITCH_LEVER_CENTRE_M, SWITCH_LEVER_HALF_M};
@@ -44,6 +45,10 @@ impl Task for LightSwitch {
 
     fn is_success(&self, object: &ObjectState) -> bool {
         kitchen_band(object.q, &GOAL, Some(LIGHT_COUPLING))
+    }
+
+    fn progress(&self, object: &ObjectState) -> f32 {
+        kitchen_progress(object.q, &GOAL, Some(LIGHT_COUPLING))
     }
 
     fn concept_object_ids(&self) -> Vec<Vec<u16>> {

@@ -8,6 +8,7 @@ use glam::{Quat, Vec3};
 
 use super::{
     ObjectState, Task, TaskObject, TaskWorld, build_kitchen_world, kitchen_band, kitchen_defaults,
+    kitchen_progress,
 };
 use crate::config::{ResolvedConfig, TaskDefaults};
 use crate::kitchen::{MICROWAVE_HANDLE_IN_DOOR_M, MICROWAVE_YAW_RAD, microwave_handle_at};
@@ -43,6 +44,10 @@ impl Task for Microwave {
 
     fn is_success(&self, object: &ObjectState) -> bool {
         kitchen_band(object.q, &[GOAL_RAD], None)
+    }
+
+    fn progress(&self, object: &ObjectState) -> f32 {
+        kitchen_progress(object.q, &[GOAL_RAD], None)
     }
 
     fn concept_object_ids(&self) -> Vec<Vec<u16>> {

@@ -20,6 +20,7 @@ use crate::franka::{Franka, Joint1};
 use crate::kinematics::{ARM_DOF, IkParams, clamp_to_limits};
 use crate::kitchen::{self, Kitchen};
 use crate::policy::ScriptedPolicy;
+use crate::reward::{self, ExplorationMeasures};
 use crate::world::World;
 
 /// The moving object a task is about.
@@ -108,6 +109,21 @@ pub(crate) trait Task: Send + Sync {
     }
     /// The success test on the task object's coordinate (spec sections 3.5, 4, 5).
     fn is_success(&self, object: &ObjectState) -> bool;
+    /// The task coordinate's progress from the reset pose (0) to the success threshold (1),
+    /// clamped (see [`ExplorationMeasures::progress`]).
+    fn progress(&self, object: &ObjectState) -> f32;
+    /// The dense reward of a step whose sparse reward is `sparse` ([`crate::Shaping::Dense`]):
+    /// the kitchen's `sparse + 0.25 reach + 0.5 progress` unless the task says otherwise.
+    fn dense_reward(
+        &self,
+        sparse: f32,
+        success: bool,
+        measures: &ExplorationMeasures,
+        tw: &TaskWorld,
+    ) -> f32 {
+        let _ = (success, tw);
+        reward::kitchen_dense(sparse, measures)
+    }
     /// Object ids whose pixels form each concept's mask, in the order of `spec().concepts`.
     fn concept_object_ids(&self) -> Vec<Vec<u16>>;
     /// The scripted reference policy.
@@ -228,9 +244,62 @@ pub(crate) fn kitchen_band(q: f32, goal: &[f32], coupling: Option<f32>) -> bool 
     d2.sqrt() < BONUS_THRESH
 }
 
+/// The edge of a kitchen success band nearest the reset coordinate 0 (every kitchen joint resets
+/// at 0, outside its band): the coordinate between 0 and the band's centre where [`kitchen_band`]
+/// turns true, by bisection to well below a micro-unit. [`kitchen_band`] holds at the result.
+pub(crate) fn kitchen_band_edge(goal: &[f32], coupling: Option<f32>) -> f32 {
+    let (mut outside, mut inside) = (0.0f32, goal[0]);
+    assert!(
+        !kitchen_band(outside, goal, coupling) && kitchen_band(inside, goal, coupling),
+        "a kitchen band excludes the reset coordinate and holds at its centre"
+    );
+    for _ in 0..48 {
+        let mid = 0.5 * (outside + inside);
+        if kitchen_band(mid, goal, coupling) {
+            inside = mid;
+        } else {
+            outside = mid;
+        }
+    }
+    inside
+}
+
+/// Kitchen progress: the joint from 0 (reset) to the band's near edge, clamped to `[0, 1]`.
+pub(crate) fn kitchen_progress(q: f32, goal: &[f32], coupling: Option<f32>) -> f32 {
+    reward::progress_between(q, 0.0, kitchen_band_edge(goal, coupling))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn kitchen_band_edges_match_the_spec_thresholds() {
+        // Spec 4.1-4.4: microwave -0.45, top knob -0.62, bottom knob -0.58, switch -0.391,
+        // cabinet 0.07 (the coupled ones to the spec's rounding).
+        let cases: [(&[f32], Option<f32>, f32, f32); 5] = [
+            (&[-0.75], None, -0.45, 1e-5),
+            (&[-0.92, -0.01], Some(174.0), -0.62, 5e-3),
+            (&[-0.88, -0.01], Some(174.0), -0.58, 5e-3),
+            (&[-0.69, -0.05], Some(14.0), -0.391, 2e-3),
+            (&[0.37], None, 0.07, 1e-5),
+        ];
+        for (goal, coupling, spec, tolerance) in cases {
+            let edge = kitchen_band_edge(goal, coupling);
+            assert!(
+                (edge - spec).abs() < tolerance,
+                "{goal:?}: edge {edge}, spec {spec}"
+            );
+            assert!(kitchen_band(edge, goal, coupling));
+            assert_eq!(kitchen_progress(edge, goal, coupling), 1.0);
+            assert_eq!(kitchen_progress(0.0, goal, coupling), 0.0);
+            // Just short of the edge: not yet a success, progress just below 1.
+            let short = 0.999 * edge;
+            assert!(!kitchen_band(short, goal, coupling));
+            let p = kitchen_progress(short, goal, coupling);
+            assert!(p < 1.0 && p > 0.99, "{p}");
+        }
+    }
 
     #[test]
     fn every_registered_task_has_an_implementation() {

@@ -9,6 +9,7 @@ use glam::Vec3;
 use super::knob::PushPolicy;
 use super::{
     ObjectState, Task, TaskObject, TaskWorld, build_kitchen_world, kitchen_band, kitchen_defaults,
+    kitchen_progress,
 };
 use crate::config::{ResolvedConfig, TaskDefaults};
 use crate::kitchen::SLIDE_HANDLE_IN_DOOR_M;
@@ -39,6 +40,10 @@ impl Task for SlideCabinet {
 
     fn is_success(&self, object: &ObjectState) -> bool {
         kitchen_band(object.q, &[GOAL_M], None)
+    }
+
+    fn progress(&self, object: &ObjectState) -> f32 {
+        kitchen_progress(object.q, &[GOAL_M], None)
     }
 
     fn concept_object_ids(&self) -> Vec<Vec<u16>> {
