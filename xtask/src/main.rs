@@ -344,6 +344,14 @@ fn run_plot(args: PlotArgs) -> Result<()> {
     for file in plot::plot_success(&curves, &args.out.join("success_rate"))? {
         println!("wrote {}", file.display());
     }
+    // The exploration measures of every run that logged them, drawn like success.
+    for spec in plot::EXPLORATION_METRICS {
+        let metric = plot::Metric::parse(spec)?;
+        let Ok(curves) = plot::curves(&args.runs, &metric, args.smooth as usize) else { continue };
+        for file in plot::plot_curves(&curves, &metric, &args.out.join(metric.stem()))? {
+            println!("wrote {}", file.display());
+        }
+    }
     for spec in &args.metrics {
         let metric = plot::Metric::parse(spec)?;
         let curves = plot::curves(&args.runs, &metric, args.smooth as usize)?;

@@ -20,6 +20,9 @@ pub struct RunKey {
     pub method: String,
     /// Mask source spec.
     pub masks: String,
+    /// Whether the run trained on the dense pipeline-check reward (`env.shaping = dense`) rather
+    /// than the paper's sparse one; such curves are labelled so.
+    pub dense: bool,
 }
 
 impl RunKey {
@@ -35,12 +38,13 @@ impl RunKey {
                 .map(|v| v.as_str().map(str::to_owned).unwrap_or_else(|| v.to_string()))
                 .with_context(|| format!("{} has no `{section}.{key}`", path.display()))
         };
-        Ok(RunKey { task: get("run", "task")?, method: get("agent", "method")?, masks: get("run", "mask_source")? })
+        let dense = get("env", "shaping").is_ok_and(|s| s == "dense");
+        Ok(RunKey { task: get("run", "task")?, method: get("agent", "method")?, masks: get("run", "mask_source")?, dense })
     }
 
-    /// `method (masks)`, the legend label.
+    /// `method (masks)`, the legend label; `method (masks, dense reward)` for a dense run.
     pub fn label(&self) -> String {
-        format!("{} ({})", self.method, self.masks)
+        if self.dense { format!("{} ({}, dense reward)", self.method, self.masks) } else { format!("{} ({})", self.method, self.masks) }
     }
 }
 
@@ -99,7 +103,8 @@ impl Metric {
     }
 
     fn is_rate(&self) -> bool {
-        self.column.ends_with("success_rate") || self.column == "episode_success"
+        self.column.ends_with("success_rate")
+            || ["episode_success", "episode_visible_fraction", "episode_best_progress"].contains(&self.column.as_str())
     }
 }
 
@@ -235,6 +240,17 @@ pub fn read_ee_positions(run_dir: &Path) -> Result<Vec<(f64, [f64; 3])>> {
     let (frame, x, y, z) = (col("frame")?, col("x")?, col("y")?, col("z")?);
     Ok((0..frame.len()).map(|i| (frame[i], [x[i], y[i], z[i]])).collect())
 }
+
+/// The per-episode exploration measures `xtask train` logs (`train.csv`), which `xtask plot`
+/// draws for every run that has them: visibility of the concept object, the tool point's closest
+/// and mean distance to it, the task joint's best progress, and the env's return.
+pub const EXPLORATION_METRICS: [&str; 5] = [
+    "train:episode_visible_fraction",
+    "train:episode_min_distance_m",
+    "train:episode_mean_distance_m",
+    "train:episode_best_progress",
+    "train:episode_reward",
+];
 
 /// Where the task's concept object is (`concept_object.json`, written by `xtask train` at its
 /// first reset): its name and the world position (m) of the point a hand acts on.

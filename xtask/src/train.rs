@@ -328,7 +328,7 @@ impl Workspace {
                 episode = Some(self.replay.start_episode(record)?);
                 stack.reset(obs.rgb, given, clean);
                 (episode_reward, episode_intrinsic, episode_success, episode_start) = (0.0, 0.0, false, Instant::now());
-                measures = EpisodeMeasures::start(&self.env.privileged());
+                measures = EpisodeMeasures::new();
             }
             if self.state.global_step % run.eval_every_steps() == 0 && run.num_eval_episodes > 0 {
                 let clock = Instant::now();
@@ -368,7 +368,7 @@ impl Workspace {
             episode_reward += f64::from(step.reward);
             episode_intrinsic += f64::from(intrinsic);
             episode_success |= step.info.success;
-            measures.observe(&self.env.privileged(), &clean);
+            measures.observe(self.env.measures(), &clean);
             self.state.global_step += 1;
             steps_since += 1;
             let frame = self.global_frame() as f64;
@@ -599,35 +599,34 @@ pub fn run_episode(
     }
 }
 
-/// How one training episode explored, from the env's ground truth, so exploration shows in the
-/// curves before any success does: the fraction of steps with the concept object in view (its
-/// ground-truth mask has at least [`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`] pixels), the
-/// minimum and mean distance from the tool point to the object's grasp point, and how far the
-/// task's joint moved from its reset value at most (rad for doors, knobs and levers, m for the
-/// slide and the cube's height).
+/// How one training episode explored, from the env's ground truth (never the agent's input), so
+/// exploration shows in the curves before any success does: the fraction of steps with the
+/// concept object in view (its ground-truth mask has at least
+/// [`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`] pixels), the minimum and mean distance from the
+/// tool point to the object's grasp point, and the task joint's best progress toward its success
+/// threshold in [0, 1] (`cde_envs::ExplorationMeasures`). The steps after the reset count.
 #[derive(Debug, Default)]
 struct EpisodeMeasures {
     steps: u64,
     visible: u64,
     min_distance_m: f64,
     sum_distance_m: f64,
-    start_q: f32,
-    max_travel: f64,
+    best_progress: f64,
 }
 
 impl EpisodeMeasures {
-    fn start(state: &cde_envs::PrivilegedState) -> EpisodeMeasures {
-        EpisodeMeasures { min_distance_m: f64::INFINITY, start_q: state.object_q, ..EpisodeMeasures::default() }
+    fn new() -> EpisodeMeasures {
+        EpisodeMeasures { min_distance_m: f64::INFINITY, ..EpisodeMeasures::default() }
     }
 
-    /// One step's state and the clean pixel count of each concept in its frame.
-    fn observe(&mut self, state: &cde_envs::PrivilegedState, clean_counts: &[u32]) {
-        let distance = f64::from(state.tcp_m.distance(state.grasp_point_m));
+    /// One step's measures and the clean pixel count of each concept in its frame.
+    fn observe(&mut self, measures: cde_envs::ExplorationMeasures, clean_counts: &[u32]) {
+        let distance = f64::from(measures.object_distance_m);
         self.steps += 1;
         self.visible += u64::from(clean_counts.iter().any(|&c| c >= cde_core::PAPER_VISIBILITY_THRESHOLD_PX));
         self.min_distance_m = self.min_distance_m.min(distance);
         self.sum_distance_m += distance;
-        self.max_travel = self.max_travel.max(f64::from((state.object_q - self.start_q).abs()));
+        self.best_progress = self.best_progress.max(f64::from(measures.progress));
     }
 
     fn columns(&self) -> Vec<(String, f64)> {
@@ -636,7 +635,7 @@ impl EpisodeMeasures {
             ("episode_visible_fraction".to_owned(), self.visible as f64 / steps),
             ("episode_min_distance_m".to_owned(), self.min_distance_m),
             ("episode_mean_distance_m".to_owned(), self.sum_distance_m / steps),
-            ("episode_object_travel".to_owned(), self.max_travel),
+            ("episode_best_progress".to_owned(), self.best_progress),
         ]
     }
 }
@@ -730,6 +729,9 @@ pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summar
     }
     if let Some(warning) = gate_warning(&config) {
         eprintln!("{warning}");
+    }
+    if config.env.shaping == cde_envs::Shaping::Dense {
+        eprintln!("note: env.shaping = dense: a shaped reward for checking the pipeline, not the paper's sparse setting");
     }
     let mut workspace = Workspace::new(config, run_dir, resume)?;
     let summary = workspace.train(&stop)?;

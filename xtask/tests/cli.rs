@@ -208,7 +208,7 @@ fn a_wall_clock_budget_stops_between_episodes_and_resume_finishes_the_run() {
         "episode_visible_fraction",
         "episode_min_distance_m",
         "episode_mean_distance_m",
-        "episode_object_travel",
+        "episode_best_progress",
     ] {
         assert!(read_column(&run_dir.join("train.csv"), column).iter().all(|v| v.is_finite() && *v >= 0.0), "{column}");
     }

@@ -201,3 +201,22 @@ fn configs_with_bad_values_or_renderers_are_refused() {
         .to_string();
     assert!(err.contains("valid tasks are"), "{err}");
 }
+
+/// `run.action_repeat`: one agent step of `cde_core::step_repeated` with k = 2 steps the physics
+/// (one control period each) twice, and lands where two plain steps land.
+#[test]
+fn action_repeat_two_steps_the_physics_twice() {
+    let action = Action::new(vec![1.0, 0.0, -0.5, -1.0]);
+    let mut repeated = state_env("microwave");
+    let mut plain = state_env("microwave");
+    repeated.reset(3).unwrap();
+    plain.reset(3).unwrap();
+    let step = cde_core::step_repeated(&mut repeated, &action, 2).unwrap();
+    assert_eq!(repeated.privileged().step, 2, "two control periods in one agent step");
+    plain.step(&action).unwrap();
+    let second = plain.step(&action).unwrap();
+    assert_eq!(repeated.privileged().tcp_m, plain.privileged().tcp_m);
+    assert_eq!(step.obs.ee_pos, second.obs.ee_pos);
+    cde_core::step_repeated(&mut repeated, &action, 1).unwrap();
+    assert_eq!(repeated.privileged().step, 3, "k = 1 is one plain step");
+}
