@@ -44,15 +44,18 @@ pub enum Shaping {
     #[default]
     Sparse,
     /// The sparse reward `r_sparse` (as [`EnvConfig::reward`] pays it) with shaping terms, where
-    /// `reach = 1 - tanh(10 d)` (1 at the grasp point, 0.24 at 10 cm, about 0 beyond 30 cm):
+    /// `d` is the tool point's distance to the concept object's grasp point:
     ///
     /// - **kitchen** (microwave, knob, switch, cabinet): `r = r_sparse + 0.25 reach +
-    ///   0.5 progress`. A step outside the success band pays at most 0.75, less than a successful
+    ///   0.5 progress` with `reach = 1 - tanh(2 d)` (1 at the grasp point, 0.62 at 20 cm, 0.18
+    ///   at 50 cm: the handle starts half a metre and more from the hand, where robosuite's
+    ///   `tanh(10 d)` would pay nothing; measured in `cde_envs::reward`). A step outside the success band pays at most 0.75, less than a successful
     ///   step's 1, so success stays the best state; with `reward = "per_step"` a step in the band
     ///   pays 1.5 to 1.75.
     /// - **lift**: robosuite's staged reward with `reward_shaping=True` and `reward_scale=1`
     ///   [RS-lift `Lift.reward`]: `r = r_sparse` on a successful step, else
-    ///   `r = (reach + 0.25 grasp) / 2.25`, where `d` is measured to the cube centre and `grasp`
+    ///   `r = (reach + 0.25 grasp) / 2.25` with `reach = 1 - tanh(10 d)` (robosuite's: 1 at the
+    ///   cube, 0.24 at 10 cm, about 0 beyond 30 cm), where `d` is measured to the cube centre and `grasp`
     ///   is 1 while both fingers touch the cube (robosuite's `_check_grasp`). The lifting stage is
     ///   the success itself: 2.25 unscaled, 1 after the scale 1/2.25, so with the default
     ///   `reward = "per_step"` this is robosuite's shaped reward exactly.

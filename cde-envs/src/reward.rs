@@ -57,6 +57,19 @@ pub(crate) fn reaching(distance_m: f32) -> f32 {
 
 /// The `10` in `tanh(10 d)` (1/m) [RS-lift].
 const REACH_TANH_SCALE_PER_M: f32 = 10.0;
+
+/// The kitchen's reaching term `1 - tanh(2 d)`: 1 at the grasp point, 0.62 at 20 cm, 0.18 at
+/// 50 cm, 0.07 at 1 m. Not robosuite's `tanh(10 d)`, which is built for a cube a few cm under the
+/// hand: measured on Microwave (run `ladder__microwave__rgb__dense__0`, uniform random actions), the tool
+/// point stays 0.48 m or more from the handle (episode minimum) and 0.66 m on average, where
+/// `1 - tanh(10 d)` pays about 1e-4 per step, a return of 7e-4 per episode: no signal to learn
+/// from. [ASSUMPTION, ours] scale 2/m, so the term has a slope over the whole workspace.
+pub(crate) fn kitchen_reaching(distance_m: f32) -> f32 {
+    1.0 - (KITCHEN_REACH_TANH_SCALE_PER_M * distance_m).tanh()
+}
+
+/// The `2` in the kitchen's `tanh(2 d)` (1/m).
+const KITCHEN_REACH_TANH_SCALE_PER_M: f32 = 2.0;
 /// Kitchen dense-reward weights (ASSUMPTION, ours): reaching at most 0.25, progress at most 0.5,
 /// so an unsuccessful step pays at most 0.75, below a successful step's sparse 1.
 pub(crate) const KITCHEN_REACH_WEIGHT: f32 = 0.25;
@@ -66,10 +79,10 @@ pub(crate) const KITCHEN_PROGRESS_WEIGHT: f32 = 0.5;
 pub(crate) const LIFT_GRASP_BONUS: f32 = 0.25;
 pub(crate) const LIFT_SUCCESS_UNSCALED: f32 = 2.25;
 
-/// The kitchen's dense reward: `sparse + 0.25 (1 - tanh(10 d)) + 0.5 progress`.
+/// The kitchen's dense reward: `sparse + 0.25 (1 - tanh(2 d)) + 0.5 progress`.
 pub(crate) fn kitchen_dense(sparse: f32, measures: &ExplorationMeasures) -> f32 {
     sparse
-        + KITCHEN_REACH_WEIGHT * reaching(measures.object_distance_m)
+        + KITCHEN_REACH_WEIGHT * kitchen_reaching(measures.object_distance_m)
         + KITCHEN_PROGRESS_WEIGHT * measures.progress
 }
 
@@ -120,6 +133,10 @@ mod tests {
         }
         assert!((reaching(0.1) - (1.0 - 1f32.tanh())).abs() < 1e-6);
         assert!(reaching(0.5) < 1e-3);
+        // The kitchen's wider term still has a slope half a metre and more away.
+        assert_eq!(kitchen_reaching(0.0), 1.0);
+        assert!((kitchen_reaching(0.5) - (1.0 - 1f32.tanh())).abs() < 1e-6);
+        assert!(kitchen_reaching(0.6) - kitchen_reaching(0.7) > 0.02);
         // Through the measures: a tool point on the grasp point reaches 1.
         let on = ExplorationMeasures::new(Vec3::new(0.1, 0.2, 0.3), Vec3::new(0.1, 0.2, 0.3), 0.0);
         assert_eq!(on.object_distance_m, 0.0);

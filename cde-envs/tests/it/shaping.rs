@@ -21,9 +21,14 @@ fn env_with(task: &str, shaping: Shaping) -> TaskEnv {
     make_env(task, &cfg, None).unwrap()
 }
 
-/// `1 - tanh(10 d)`, the documented reaching term.
+/// `1 - tanh(10 d)`, Lift's documented reaching term.
 fn reaching(m: &ExplorationMeasures) -> f32 {
     1.0 - (10.0 * m.object_distance_m).tanh()
+}
+
+/// `1 - tanh(2 d)`, the kitchen's documented reaching term.
+fn kitchen_reaching(m: &ExplorationMeasures) -> f32 {
+    1.0 - (2.0 * m.object_distance_m).tanh()
 }
 
 /// One whole episode of the scripted policy in a dense env and, in lockstep with the same
@@ -63,7 +68,7 @@ fn scripted_dense_episode(task: &str, seed: u64) -> (f32, u32) {
                 grasp_steps += u32::from(grasping);
             }
         } else {
-            let expected = s.reward + 0.25 * reaching(&m) + 0.5 * m.progress;
+            let expected = s.reward + 0.25 * kitchen_reaching(&m) + 0.5 * m.progress;
             assert!(
                 (d.reward - expected).abs() < 1e-5,
                 "{task} step {t}: dense {} against the formula's {expected}",
@@ -171,6 +176,6 @@ fn dense_shaping_reads_from_toml() {
     let step = env.step(&Action::new(vec![0.0; 4])).unwrap();
     assert!(!step.info.success);
     let m = env.measures();
-    assert_eq!(step.reward, 0.25 * reaching(&m) + 0.5 * m.progress);
+    assert!((step.reward - (0.25 * kitchen_reaching(&m) + 0.5 * m.progress)).abs() < 1e-6);
     assert!(step.reward > 0.0);
 }
