@@ -62,8 +62,9 @@ pub use concepts::{
     extract_object_phrases, parse_python_list,
 };
 pub use mask_sources::{
-    ConceptIou, ExternalConfig, ExternalMaskSource, GroundTruthMasks, IouReport, LabelledFrame, MaskSpec,
+    ConceptIou, EpisodeIou, ExternalConfig, ExternalMaskSource, GroundTruthMasks, IouReport, LabelledFrame, MaskSpec,
     PAPER_VISIBILITY_THRESHOLD_PX, PAPER_VLM_IOU, PROTOCOL_VERSION, PartShape, RecordedEpisode, ScenePart,
     SyntheticEpisodes, SyntheticNoise, SyntheticScene, VlmCalibration, VlmErrorProfile, VlmLike, VlmPreset,
-    calibrate_vlm_severity, format_iou_table, iou_report, mask_source_from_spec, paper_vlm_iou, split_command_line,
+    calibrate_vlm_severity, format_iou_table, iou_report, iou_report_redrawn, mask_source_from_spec, mask_source_seed,
+    paper_vlm_iou, split_command_line,
 };

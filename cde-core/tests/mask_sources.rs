@@ -124,7 +124,7 @@ fn the_preset_source_is_reproducible_per_episode_seed() {
 fn calibration_fits_a_severity_that_reaches_the_target() {
     let preset = VlmPreset::for_task("switch").unwrap();
     let episodes: Vec<_> = SyntheticEpisodes::new(SyntheticScene::for_task("switch").unwrap(), 60, 8, 11).collect();
-    let fit = calibrate_vlm_severity(&preset.profile, 0.5, 0.01, 3, || episodes.iter()).unwrap();
+    let fit = calibrate_vlm_severity(&preset.profile, 0.5, 0.01, 3, 1, || episodes.iter()).unwrap();
     assert!((fit.mean_iou - 0.5).abs() <= 0.01, "{fit:?}");
     assert!(fit.range.0 > 0.99 && fit.range.1 < 0.5, "{fit:?}");
     // Re-measuring at the fitted severity gives the same number: the fit is a pure function.
@@ -132,7 +132,7 @@ fn calibration_fits_a_severity_that_reaches_the_target() {
     assert_eq!(iou_report(&mut source, &episodes).unwrap().mean_iou_visible(), fit.mean_iou);
 
     let lenient = cde_core::VlmErrorProfile { miss: 0.0, wrong_object: 0.0, oversegment: 0.0, ..preset.profile };
-    let err = calibrate_vlm_severity(&lenient, 0.05, 0.01, 3, || episodes.iter()).unwrap_err();
+    let err = calibrate_vlm_severity(&lenient, 0.05, 0.01, 3, 1, || episodes.iter()).unwrap_err();
     assert!(err.to_string().contains("outside what this profile reaches"), "{err}");
 }
 

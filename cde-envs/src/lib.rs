@@ -85,7 +85,7 @@ pub use env::{TaskEnv, make_env, scripted_policy};
 pub use error::{Error, Result};
 pub use kinematics::{ForwardKinematics, IkParams, IkSolution, PandaKinematics};
 pub use policy::{PrivilegedState, ScriptedPolicy};
-pub use rollouts::{record_rollouts, record_rollouts_with};
+pub use rollouts::{Rollouts, record_rollouts, record_rollouts_with, rollouts_with};
 pub use snapshot::wrist_camera_pose;
 pub use vec_env::{BatchEnv, make_vec_env};
 pub use world::object_ids;

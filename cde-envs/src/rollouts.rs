@@ -15,8 +15,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::EnvConfig;
-use crate::env::make_env;
+use crate::env::{TaskEnv, make_env};
 use crate::error::Error;
+use crate::policy::ScriptedPolicy;
 
 /// Records `episodes` scripted and then `episodes` random-action rollouts of task `task_id`, up
 /// to `steps` steps each (an episode that ends sooner stops there), in the default [`EnvConfig`]
@@ -52,31 +53,90 @@ pub fn record_rollouts_with(
     steps: u32,
     seed: u64,
 ) -> cde_core::Result<Vec<RecordedEpisode>> {
+    rollouts_with(renderer, task_id, episodes, steps, seed)?.collect()
+}
+
+/// The episodes of [`record_rollouts_with`], recorded one at a time as the iterator is advanced,
+/// so a long measurement (`cargo xtask iou`) holds one episode's frames at a time.
+///
+/// # Errors
+///
+/// An unknown task id or a renderer of another frame size here; a failure inside the env or
+/// renderer from the iterator (after which it yields nothing more).
+pub fn rollouts_with(
+    renderer: Arc<Renderer>,
+    task_id: &str,
+    episodes: u32,
+    steps: u32,
+    seed: u64,
+) -> cde_core::Result<Rollouts> {
     let task = TaskSpec::get(task_id)?;
-    let mut env = make_env(task.id, &EnvConfig::default(), Some(renderer))?;
-    let mut policy = env.scripted_policy();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut recorded = Vec::with_capacity(2 * episodes as usize);
-    for index in 0..2 * episodes {
-        let scripted = index < episodes;
-        let episode_seed = seed.wrapping_mul(7919).wrapping_add(u64::from(index));
-        let obs = env.reset(episode_seed)?;
-        policy.reset();
-        let mut frames = Vec::with_capacity(steps as usize + 1);
+    let env = make_env(task.id, &EnvConfig::default(), Some(renderer))?;
+    let policy = env.scripted_policy();
+    Ok(Rollouts {
+        env,
+        policy,
+        rng: ChaCha8Rng::seed_from_u64(seed),
+        action_dim: task.action_dim,
+        episodes,
+        steps,
+        seed,
+        index: 0,
+    })
+}
+
+/// The iterator of [`rollouts_with`]: `episodes` scripted, then `episodes` random-action episodes.
+pub struct Rollouts {
+    env: TaskEnv,
+    policy: Box<dyn ScriptedPolicy>,
+    rng: ChaCha8Rng,
+    action_dim: usize,
+    episodes: u32,
+    steps: u32,
+    seed: u64,
+    index: u32,
+}
+
+impl Rollouts {
+    fn record(&mut self, scripted: bool, episode_seed: u64) -> cde_core::Result<RecordedEpisode> {
+        let obs = self.env.reset(episode_seed)?;
+        self.policy.reset();
+        let mut frames = Vec::with_capacity(self.steps as usize + 1);
         frames.push(LabelledFrame::from(&obs));
-        for _ in 0..steps {
+        for _ in 0..self.steps {
             let action = if scripted {
-                policy.act(&env.privileged())?
+                self.policy.act(&self.env.privileged())?
             } else {
-                Action::new((0..task.action_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect())
+                Action::new((0..self.action_dim).map(|_| self.rng.random_range(-1.0f32..1.0)).collect())
             };
-            let step = env.step(&action)?;
+            let step = self.env.step(&action)?;
             frames.push(LabelledFrame::from(&step.obs));
             if step.done() {
                 break;
             }
         }
-        recorded.push(RecordedEpisode { seed: episode_seed, frames });
+        Ok(RecordedEpisode { seed: episode_seed, frames })
     }
-    Ok(recorded)
+}
+
+impl Iterator for Rollouts {
+    type Item = cde_core::Result<RecordedEpisode>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.index >= 2 * self.episodes {
+            return None;
+        }
+        let index = self.index;
+        let scripted = index < self.episodes;
+        let episode_seed = self.seed.wrapping_mul(7919).wrapping_add(u64::from(index));
+        let episode = self.record(scripted, episode_seed);
+        // After a failure the env's state is unknown: stop there.
+        self.index = if episode.is_ok() { index + 1 } else { 2 * self.episodes };
+        Some(episode)
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        let left = (2 * self.episodes - self.index) as usize;
+        (0, Some(left))
+    }
 }

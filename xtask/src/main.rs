@@ -155,24 +155,25 @@ struct IouArgs {
     /// The mask source to measure: vlm, vlm:TASK, noise:Q, external:CMD, gt.
     #[arg(long, default_value = "vlm", conflicts_with = "calibrate")]
     masks: String,
-    /// Fit the VLM-like presets' severities to the paper's IoU table instead and print them for
-    /// `VlmPreset::for_task`; --episodes, --steps and --seed then default to `VlmPreset`'s
-    /// calibration constants.
+    /// Fit the VLM-like presets' severities to the paper's IoU table instead, by the same protocol
+    /// on more episodes, and print them for `VlmPreset::for_task`; --episodes and --seed then
+    /// default to `VlmPreset`'s calibration constants.
     #[arg(long)]
     calibrate: bool,
-    /// Scripted episodes per task, as many random ones are added [default: 5; with --calibrate
-    /// VlmPreset::CALIBRATION_EPISODES].
+    /// Scripted episodes per task, as many random ones are added [default:
+    /// VlmPreset::MEASUREMENT_EPISODES; with --calibrate VlmPreset::CALIBRATION_EPISODES].
     #[arg(long)]
     episodes: Option<u32>,
-    /// Steps per episode [default: 120; with --calibrate VlmPreset::CALIBRATION_STEPS].
+    /// Steps per episode [default: VlmPreset::PROTOCOL_STEPS, a whole episode].
     #[arg(long)]
     steps: Option<u32>,
-    /// Seed of the rollouts and of the mask source [default: 0; with --calibrate
+    /// Seed of the rollouts and run seed of the mask source [default: 0; with --calibrate
     /// VlmPreset::CALIBRATION_SEED].
     #[arg(long)]
     seed: Option<u64>,
-    /// With --calibrate: error draws per recorded episode [default: VlmPreset::CALIBRATION_DRAWS].
-    #[arg(long, requires = "calibrate")]
+    /// Error draws per recorded episode [default: VlmPreset::PROTOCOL_DRAWS]; 1 is exactly what
+    /// an agent sees, more draws measure the same mean with a smaller standard error.
+    #[arg(long)]
     draws: Option<u32>,
 }
 
@@ -269,20 +270,23 @@ fn run() -> Result<()> {
         Command::Train(args) => run_train(args),
         Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
         Command::Iou(args) => {
-            if args.calibrate {
-                use cde_core::VlmPreset;
-                let table = iou::calibrate(
-                    &args.task,
-                    args.episodes.unwrap_or(VlmPreset::CALIBRATION_EPISODES),
-                    args.steps.unwrap_or(VlmPreset::CALIBRATION_STEPS),
-                    args.seed.unwrap_or(VlmPreset::CALIBRATION_SEED),
-                    args.draws.unwrap_or(VlmPreset::CALIBRATION_DRAWS),
-                )?;
-                println!("{table}");
+            use cde_core::VlmPreset;
+            let (episodes, seed) = if args.calibrate {
+                (VlmPreset::CALIBRATION_EPISODES, VlmPreset::CALIBRATION_SEED)
             } else {
-                let (episodes, steps, seed) = (args.episodes.unwrap_or(5), args.steps.unwrap_or(120), args.seed.unwrap_or(0));
-                println!("{}", iou::run(&args.task, &args.masks, episodes, steps, seed)?);
-            }
+                (VlmPreset::MEASUREMENT_EPISODES, 0)
+            };
+            let protocol = iou::Protocol {
+                episodes: args.episodes.unwrap_or(episodes),
+                steps: args.steps.unwrap_or(VlmPreset::PROTOCOL_STEPS),
+                seed: args.seed.unwrap_or(seed),
+                draws: args.draws.unwrap_or(VlmPreset::PROTOCOL_DRAWS),
+            };
+            let started = std::time::Instant::now();
+            let table =
+                if args.calibrate { iou::calibrate(&args.task, protocol)? } else { iou::run(&args.task, &args.masks, protocol)? };
+            println!("{table}");
+            eprintln!("iou: {:.0} s", started.elapsed().as_secs_f64());
             Ok(())
         }
         Command::Plot(args) => run_plot(args),

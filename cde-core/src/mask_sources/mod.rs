@@ -46,8 +46,8 @@ use serde::{Deserialize, Serialize};
 pub use external::{ExternalConfig, ExternalMaskSource, PROTOCOL_VERSION, split_command_line};
 pub use gt::GroundTruthMasks;
 pub use iou::{
-    ConceptIou, IouReport, LabelledFrame, PAPER_VISIBILITY_THRESHOLD_PX, PAPER_VLM_IOU, RecordedEpisode,
-    format_iou_table, iou_report, paper_vlm_iou,
+    ConceptIou, EpisodeIou, IouReport, LabelledFrame, PAPER_VISIBILITY_THRESHOLD_PX, PAPER_VLM_IOU, RecordedEpisode,
+    format_iou_table, iou_report, iou_report_redrawn, paper_vlm_iou,
 };
 pub use noise::SyntheticNoise;
 pub use synthetic::{PartShape, ScenePart, SyntheticEpisodes, SyntheticScene};
@@ -99,7 +99,7 @@ impl MaskSpec {
 
     /// Like [`MaskSpec::build`], with concept names from elsewhere (e.g. an LLM's answer).
     pub fn build_for_concepts(&self, task: &TaskSpec, concepts: &[String], seed: u64) -> Result<Box<dyn MaskSource>> {
-        let seed = mix_seed(seed, MASK_SOURCE_STREAM);
+        let seed = mask_source_seed(seed);
         Ok(match self {
             MaskSpec::GroundTruth => Box::new(GroundTruthMasks::new()),
             MaskSpec::Noise { flip_probability } => Box::new(SyntheticNoise::new(*flip_probability, seed)?),
@@ -190,6 +190,13 @@ pub fn mask_source_from_spec(spec: &str, task: &TaskSpec, seed: u64) -> Result<B
 /// Separates the mask sources' random stream from the env's and the agent's, which derive theirs
 /// from the same run seed.
 const MASK_SOURCE_STREAM: u64 = 0x6d61_736b_5f73_7263; // "mask_src"
+
+/// The seed a source built by [`MaskSpec::build`] from run seed `run_seed` is given (the run
+/// seed mixed with the mask sources' own stream), so a source built by hand (e.g. by a
+/// calibration) draws exactly the errors a run's source draws.
+pub fn mask_source_seed(run_seed: u64) -> u64 {
+    mix_seed(run_seed, MASK_SOURCE_STREAM)
+}
 
 /// SplitMix64 of two words: a well-spread seed for `ChaCha8Rng::seed_from_u64`.
 pub(crate) fn mix_seed(a: u64, b: u64) -> u64 {

@@ -66,7 +66,7 @@ use crate::mask::Mask;
 use crate::mask_source::MaskSource;
 use crate::task::TaskSpec;
 
-use super::iou::{RecordedEpisode, iou_report, paper_vlm_iou};
+use super::iou::{RecordedEpisode, iou_report_redrawn, paper_vlm_iou};
 use super::{check_frame, mix_seed};
 
 /// The error rates of a VLM-like source at severity 1 (see the [module docs](self)).
@@ -138,30 +138,22 @@ pub struct VlmPreset {
 }
 
 impl VlmPreset {
-    /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`), also the
-    /// source's seed.
+    /// Steps per episode of the IoU protocol, measurement and calibration alike: a whole kitchen
+    /// episode (Lift's end at 250), as an agent trains on whole episodes.
+    pub const PROTOCOL_STEPS: u32 = 280;
+    /// Error draws per recorded episode in the IoU protocol ([`iou_report_redrawn`]).
+    pub const PROTOCOL_DRAWS: u32 = 16;
+    /// Scripted episodes per task in a measurement (`cargo xtask iou`'s default); as many
+    /// random-action episodes are added.
+    pub const MEASUREMENT_EPISODES: u32 = 64;
+    /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`); the source is
+    /// built from it as a run's is ([`mask_source_seed`](super::mask_source_seed)).
     pub const CALIBRATION_SEED: u64 = 2024;
-    /// Scripted episodes per task in the calibration set; as many random-action episodes are added.
-    pub const CALIBRATION_EPISODES: u32 = 32;
-    /// Steps per calibration episode: a whole kitchen episode (Lift's end at 250).
-    pub const CALIBRATION_STEPS: u32 = 280;
-    /// Error draws per recorded episode ([`VlmPreset::redrawn`]).
-    pub const CALIBRATION_DRAWS: u32 = 48;
+    /// Scripted episodes per task in the calibration set (the measurement's protocol, more
+    /// episodes); as many random-action episodes are added.
+    pub const CALIBRATION_EPISODES: u32 = 128;
     /// How close the fitted mean IoU comes to the paper's on the calibration set.
     pub const CALIBRATION_TOLERANCE: f64 = 0.002;
-
-    /// Each of `episodes` `draws` times in a row, the copies' seeds mixed from the episode's seed
-    /// and the draw number: a [`VlmLike`] source draws new errors for each copy (another detection
-    /// outcome, boundary radius, drift and track loss), so the frames of a few recorded episodes
-    /// measure the source's mean IoU over many error draws. Copies are made one at a time.
-    pub fn redrawn(episodes: &[RecordedEpisode], draws: u32) -> impl Iterator<Item = RecordedEpisode> + '_ {
-        episodes.iter().flat_map(move |episode| {
-            (0..draws).map(move |draw| RecordedEpisode {
-                seed: mix_seed(episode.seed, u64::from(draw)),
-                frames: episode.frames.clone(),
-            })
-        })
-    }
 
     /// The preset of task `task_id`.
     ///
@@ -447,6 +439,9 @@ pub struct VlmCalibration {
     pub severity: f64,
     /// Mean IoU (frames with the object in view) at that severity.
     pub mean_iou: f64,
+    /// Its standard error over the recorded episodes
+    /// ([`IouReport::standard_error_visible`](super::IouReport::standard_error_visible)).
+    pub standard_error: f64,
     /// The target it was fitted to.
     pub target_iou: f64,
     /// Mean IoU at severity 0 and 1: the range the profile can reach on these episodes.
@@ -459,15 +454,19 @@ pub struct VlmCalibration {
 /// object in view, see [`ConceptIou::mean_iou_visible`](super::ConceptIou::mean_iou_visible)) on
 /// `episodes()` is `target_iou`, by bisection to within `tolerance` or 30 halvings.
 ///
-/// `episodes` is called once per evaluation and must yield the same episodes each time (a
-/// `Vec`'s iterator, or a seeded [`SyntheticEpisodes`](super::SyntheticEpisodes)); `seed` seeds
-/// the source. An unreachable target (outside the IoU at severities 0 and 1) is an error that
+/// Each evaluation is [`iou_report_redrawn`] with `draws` error draws per episode, the protocol
+/// of `cargo xtask iou`. `episodes` is called once per evaluation and must yield the same
+/// episodes each time (a `Vec`'s iterator, or a seeded
+/// [`SyntheticEpisodes`](super::SyntheticEpisodes)); `seed` seeds the source (pass
+/// [`mask_source_seed`](super::mask_source_seed) of a run seed to draw what a run's source built
+/// from that seed draws). An unreachable target (outside the IoU at severities 0 and 1) is an error that
 /// names the reachable range.
 pub fn calibrate_vlm_severity<F, E>(
     profile: &VlmErrorProfile,
     target_iou: f64,
     tolerance: f64,
     seed: u64,
+    draws: u32,
     episodes: F,
 ) -> Result<VlmCalibration>
 where
@@ -477,12 +476,15 @@ where
 {
     profile.validate()?;
     let mut evaluations = 0;
-    let mut measure = |severity: f64| -> Result<f64> {
+    // (severity, mean IoU, its standard error)
+    let mut measure = |severity: f64| -> Result<(f64, f64, f64)> {
         evaluations += 1;
         let mut source = VlmLike::new("calibration", *profile, severity, seed)?;
-        Ok(iou_report(&mut source, episodes())?.mean_iou_visible())
+        let report = iou_report_redrawn(&mut source, episodes(), draws)?;
+        Ok((severity, report.mean_iou_visible(), report.standard_error_visible()))
     };
-    let (clean, worst) = (measure(0.0)?, measure(1.0)?);
+    let (low, high) = (measure(0.0)?, measure(1.0)?);
+    let (clean, worst) = (low.1, high.1);
     if clean.is_nan() {
         return Err(Error::MaskSource("calibration episodes have no frame with the object in view".to_owned()));
     }
@@ -492,20 +494,26 @@ where
              ({worst:.3} at severity 1 to {clean:.3} at severity 0); make the profile harsher or milder"
         )));
     }
-    let (mut low, mut high) = ((0.0, clean), (1.0, worst));
+    let (mut low, mut high) = (low, high);
     let mut best = if (clean - target_iou).abs() <= (worst - target_iou).abs() { low } else { high };
     for _ in 0..30 {
         if (best.1 - target_iou).abs() <= tolerance {
             break;
         }
-        let middle = 0.5 * (low.0 + high.0);
-        let iou = measure(middle)?;
-        if (iou - target_iou).abs() < (best.1 - target_iou).abs() {
-            best = (middle, iou);
+        let middle = measure(0.5 * (low.0 + high.0))?;
+        if (middle.1 - target_iou).abs() < (best.1 - target_iou).abs() {
+            best = middle;
         }
-        if iou > target_iou { low = (middle, iou) } else { high = (middle, iou) }
+        if middle.1 > target_iou { low = middle } else { high = middle }
     }
-    Ok(VlmCalibration { severity: best.0, mean_iou: best.1, target_iou, range: (clean, worst), evaluations })
+    Ok(VlmCalibration {
+        severity: best.0,
+        mean_iou: best.1,
+        standard_error: best.2,
+        target_iou,
+        range: (clean, worst),
+        evaluations,
+    })
 }
 
 /// Two independent standard normal draws (Box-Muller), from exactly two uniforms.
