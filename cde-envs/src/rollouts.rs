@@ -3,9 +3,10 @@
 //!
 //! The scripted episodes use the noise-free reference policy, so the task object is approached as
 //! a trained policy would approach it; the random-action episodes wander, so frames with the object
-//! partly or wholly out of view are represented too. `cde_core::iou_report` measures a mask source
-//! on them (`cargo xtask iou`), and `cde_core::calibrate_vlm_severity` fits the VLM-like presets to
-//! them (`cargo xtask iou --calibrate`).
+//! partly or wholly out of view are represented too. `cde_core::iou_report_redrawn` measures a
+//! mask source on them (`cargo xtask iou`, which streams them through [`rollouts_with`]), and
+//! `cde_core::calibrate_vlm_severity` fits the VLM-like presets to them by the same protocol
+//! (`cargo xtask iou --calibrate`).
 
 use std::sync::Arc;
 

@@ -156,12 +156,12 @@ struct IouArgs {
     #[arg(long, default_value = "vlm", conflicts_with = "calibrate")]
     masks: String,
     /// Fit the VLM-like presets' severities to the paper's IoU table instead, by the same protocol
-    /// on more episodes, and print them for `VlmPreset::for_task`; --episodes and --seed then
-    /// default to `VlmPreset`'s calibration constants.
+    /// on the calibration seed, and print them for `VlmPreset::for_task` (about 9 minutes on 2
+    /// cores); --seed then defaults to VlmPreset::CALIBRATION_SEED.
     #[arg(long)]
     calibrate: bool,
     /// Scripted episodes per task, as many random ones are added [default:
-    /// VlmPreset::MEASUREMENT_EPISODES; with --calibrate VlmPreset::CALIBRATION_EPISODES].
+    /// VlmPreset::PROTOCOL_EPISODES].
     #[arg(long)]
     episodes: Option<u32>,
     /// Steps per episode [default: VlmPreset::PROTOCOL_STEPS, a whole episode].
@@ -271,13 +271,9 @@ fn run() -> Result<()> {
         Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
         Command::Iou(args) => {
             use cde_core::VlmPreset;
-            let (episodes, seed) = if args.calibrate {
-                (VlmPreset::CALIBRATION_EPISODES, VlmPreset::CALIBRATION_SEED)
-            } else {
-                (VlmPreset::MEASUREMENT_EPISODES, 0)
-            };
+            let seed = if args.calibrate { VlmPreset::CALIBRATION_SEED } else { 0 };
             let protocol = iou::Protocol {
-                episodes: args.episodes.unwrap_or(episodes),
+                episodes: args.episodes.unwrap_or(VlmPreset::PROTOCOL_EPISODES),
                 steps: args.steps.unwrap_or(VlmPreset::PROTOCOL_STEPS),
                 seed: args.seed.unwrap_or(seed),
                 draws: args.draws.unwrap_or(VlmPreset::PROTOCOL_DRAWS),

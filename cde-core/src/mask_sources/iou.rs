@@ -1,5 +1,6 @@
 //! The IoU analysis: how far a mask source is from ground truth on recorded episodes, beside the
-//! paper's Table (average IoU between GT and Grounded-SAM2 masks).
+//! paper's Table (average IoU between GT and Grounded-SAM2 masks), with a standard error over
+//! episodes (the frames of one episode share its error draw and are not independent).
 
 use std::borrow::Borrow;
 use std::fmt::Write as _;

@@ -33,26 +33,39 @@
 //!
 //! # Calibration
 //!
-//! The severities in [`VlmPreset::for_task`] are fitted on **recorded rollouts of the real envs**:
-//! `cde_envs::record_rollouts` in the default env config with the wgpu renderer (84 x 84 wrist
-//! camera), per task [`VlmPreset::CALIBRATION_EPISODES`] episodes of the scripted solver and as
-//! many of uniform random actions, each a whole episode ([`VlmPreset::CALIBRATION_STEPS`] steps,
-//! the kitchen's episode length; Lift's episodes end at 250), from rollout seed
-//! [`VlmPreset::CALIBRATION_SEED`], which also seeds the source. A source draws its detection
-//! outcome once per episode, so one pass over a few dozen episodes would be mostly noise: each
-//! recorded episode is replayed [`VlmPreset::CALIBRATION_DRAWS`] times with fresh error draws
-//! ([`VlmPreset::redrawn`]). The fit matches the paper's mean IoU over frames with the object in
-//! view to within [`VlmPreset::CALIBRATION_TOLERANCE`].
+//! The severities in [`VlmPreset::for_task`] are fitted on **recorded rollouts of the real envs**
+//! by the protocol `cargo xtask iou` measures with, so the two agree:
 //!
-//! `cargo xtask iou --calibrate` re-runs the fit and prints the severities to paste into
-//! [`VlmPreset::for_task`]; cde-envs' integration test `vlm_presets` checks every preset against
-//! the paper's value (within 0.05) on rollouts from other seeds. Re-run the fit after any change to
-//! the scenes, the camera, the renderer or the scripted policies: the IoU a profile reaches depends
-//! on how large and how well separated the objects are in the frames. (The synthetic episodes of
-//! [`SyntheticScene`](super::SyntheticScene), on which earlier severities were fitted, give other
-//! IoUs at the same severity; they remain for tests of the error model.) The paper's IoU table was
-//! measured with Grounded-SAM2 run on each image separately; its training masks used first-frame
-//! segmentation plus tracking, which is what this model imitates.
+//! - **Rollouts**: `cde_envs::rollouts_with` in the default env config with the wgpu renderer
+//!   (84 x 84 wrist camera), per task [`VlmPreset::PROTOCOL_EPISODES`] episodes of the scripted
+//!   solver and as many of uniform random actions, each a whole episode
+//!   ([`VlmPreset::PROTOCOL_STEPS`] steps, the kitchen's episode length; Lift's end at 250).
+//! - **Source**: built from the rollout seed as a run builds its source from the run seed
+//!   ([`mask_source_seed`](super::mask_source_seed)); reset with each episode's seed, so the first
+//!   draw of each episode is exactly what an agent trained on those frames would be given.
+//! - **Draws**: each recorded episode is measured with [`VlmPreset::PROTOCOL_DRAWS`] error draws
+//!   ([`iou_report_redrawn`]). The source never changes the frames, so every draw has the
+//!   distribution of the one draw an agent sees and the mean's expectation is the same as with one
+//!   draw; but a source draws its detection outcome once per episode, so one draw over 64 episodes
+//!   leaves a standard error of 0.02 to 0.04 on Microwave, Switch and Cabinet (the numbers at rollout
+//!   seeds 777 and 424242 that looked 0.04 to 0.09 low in issue 12 were within two such errors),
+//!   while the spread between trajectories is small (about 0.05 per episode).
+//! - **Statistic**: the mean IoU over frames with the object in view, pooled over episodes and
+//!   draws, with its standard error over recorded episodes, the independent unit
+//!   ([`IouReport::standard_error_visible`](super::IouReport::standard_error_visible)).
+//!
+//! The fit uses rollout seed [`VlmPreset::CALIBRATION_SEED`] and matches the paper's IoU to within
+//! [`VlmPreset::CALIBRATION_TOLERANCE`] on that set; `cargo xtask iou --calibrate` re-runs it
+//! (FIT_RUNTIME) and prints the severities to paste into [`VlmPreset::for_task`]. Fitted IoU ± standard
+//! error on the calibration set: FIT_TABLE. On held-out rollout seeds, by `cargo xtask iou`'s
+//! default protocol: HELD_OUT_TABLE. cde-envs' integration test `vlm_presets` checks every preset
+//! against the paper's value (within 0.03) on a smaller held-out set. Re-run the fit after any
+//! change to the scenes, the camera, the renderer or the scripted policies: the IoU a profile
+//! reaches depends on how large and how well separated the objects are in the frames. (The
+//! synthetic episodes of [`SyntheticScene`](super::SyntheticScene), on which earlier severities
+//! were fitted, give other IoUs at the same severity; they remain for tests of the error model.)
+//! The paper's IoU table was measured with Grounded-SAM2 run on each image separately; its
+//! training masks used first-frame segmentation plus tracking, which is what this model imitates.
 
 use std::borrow::Borrow;
 use std::collections::VecDeque;
@@ -141,17 +154,17 @@ impl VlmPreset {
     /// Steps per episode of the IoU protocol, measurement and calibration alike: a whole kitchen
     /// episode (Lift's end at 250), as an agent trains on whole episodes.
     pub const PROTOCOL_STEPS: u32 = 280;
-    /// Error draws per recorded episode in the IoU protocol ([`iou_report_redrawn`]).
-    pub const PROTOCOL_DRAWS: u32 = 16;
-    /// Scripted episodes per task in a measurement (`cargo xtask iou`'s default); as many
-    /// random-action episodes are added.
-    pub const MEASUREMENT_EPISODES: u32 = 64;
+    /// Scripted episodes per task in the IoU protocol (`cargo xtask iou`'s default, and the
+    /// calibration set); as many random-action episodes are added.
+    pub const PROTOCOL_EPISODES: u32 = 32;
+    /// Error draws per recorded episode in the IoU protocol ([`iou_report_redrawn`]). A source
+    /// draws its detection outcome once per episode, so with one draw the mean over 64 episodes
+    /// has a standard error of 0.02 to 0.04 on Microwave, Switch and Cabinet; 48 draws bring it to
+    /// about 0.01, the spread between recorded trajectories being small.
+    pub const PROTOCOL_DRAWS: u32 = 48;
     /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`); the source is
     /// built from it as a run's is ([`mask_source_seed`](super::mask_source_seed)).
     pub const CALIBRATION_SEED: u64 = 2024;
-    /// Scripted episodes per task in the calibration set (the measurement's protocol, more
-    /// episodes); as many random-action episodes are added.
-    pub const CALIBRATION_EPISODES: u32 = 128;
     /// How close the fitted mean IoU comes to the paper's on the calibration set.
     pub const CALIBRATION_TOLERANCE: f64 = 0.002;
 

@@ -5,7 +5,7 @@
 //! `cargo xtask iou --calibrate` refits the presets when this fails after a change to the scenes,
 //! camera, renderer or scripted policies.
 
-use cde_core::{VlmPreset, iou_report_redrawn, mask_source_from_spec, TaskSpec};
+use cde_core::{TaskSpec, VlmPreset, iou_report_redrawn, mask_source_from_spec};
 use cde_envs::rollouts_with;
 
 use crate::common::{ALL_TASKS, renderer};
@@ -14,7 +14,10 @@ use crate::common::{ALL_TASKS, renderer};
 const PAPER_IOU_TOLERANCE: f64 = 0.03;
 /// Rollout and run seed of the held-out episodes (not `VlmPreset::CALIBRATION_SEED`).
 const HELD_OUT_SEED: u64 = 7;
-/// Scripted episodes per task (as many random-action ones are added).
+/// Scripted episodes per task (as many random-action ones are added): a quarter of
+/// `VlmPreset::PROTOCOL_EPISODES`, so the test stays well under a minute in release. The spread
+/// between trajectories is small, so with the protocol's error draws the standard error is still
+/// about 0.01 to 0.02 (printed beside each IoU).
 const EPISODES: u32 = 8;
 
 #[test]
