@@ -55,11 +55,26 @@
 //!   ([`IouReport::standard_error_visible`](super::IouReport::standard_error_visible)).
 //!
 //! The fit uses rollout seed [`VlmPreset::CALIBRATION_SEED`] and matches the paper's IoU to within
-//! [`VlmPreset::CALIBRATION_TOLERANCE`] on that set; `cargo xtask iou --calibrate` re-runs it
-//! (FIT_RUNTIME) and prints the severities to paste into [`VlmPreset::for_task`]. Fitted IoU ± standard
-//! error on the calibration set: FIT_TABLE. On held-out rollout seeds, by `cargo xtask iou`'s
-//! default protocol: HELD_OUT_TABLE. cde-envs' integration test `vlm_presets` checks every preset
-//! against the paper's value (within 0.03) on a smaller held-out set. Re-run the fit after any
+//! [`VlmPreset::CALIBRATION_TOLERANCE`] on that set; `cargo xtask iou --calibrate` re-runs it and
+//! prints the severities to paste into [`VlmPreset::for_task`] (about 9 minutes on 2 idle cores,
+//! the bisection's passes over 64 episodes x 48 draws dominating; over 10 minutes when the cores
+//! are shared). The shipped severities come from the fit of issue 6 on these rollouts, sizes and
+//! draw count (fitted IoU microwave 0.229, knob 0.008, switch 0.655, cabinet 0.169, lift 0.910),
+//! whose source was seeded with the raw seed and redrew every copy of an episode: the same
+//! distribution of errors, other random numbers. On held-out rollout seeds, by `cargo xtask iou`'s
+//! default protocol (mean ± standard error; paper 0.228 / 0.007 / 0.657 / 0.170 / 0.910):
+//!
+//! | rollout seed | microwave | knob | switch | cabinet | lift |
+//! |---|---|---|---|---|---|
+//! | 777 | 0.221 ± 0.011 | 0.008 ± 0.001 | 0.653 ± 0.009 | 0.157 ± 0.009 | 0.915 ± 0.004 |
+//! | 424242 | 0.223 ± 0.012 | 0.008 ± 0.001 | 0.650 ± 0.008 | 0.154 ± 0.009 | 0.910 ± 0.005 |
+//!
+//! (Cabinet sits 0.013 to 0.016 under the paper at both; a fit on more calibration episodes
+//! would centre it.)
+//!
+//! cde-envs' integration test `vlm_presets` checks every preset against the paper's value (within
+//! 0.03) on a smaller held-out set by the same protocol (rollout seed 7, 8 + 8 episodes: 0.221 ±
+//! 0.023, 0.009 ± 0.002, 0.664 ± 0.017, 0.160 ± 0.016, 0.920 ± 0.009; 40 s of 2 cores). Re-run the fit after any
 //! change to the scenes, the camera, the renderer or the scripted policies: the IoU a profile
 //! reaches depends on how large and how well separated the objects are in the frames. (The
 //! synthetic episodes of [`SyntheticScene`](super::SyntheticScene), on which earlier severities
