@@ -66,11 +66,13 @@
 //!
 //! | rollout seed | microwave | knob | switch | cabinet | lift |
 //! |---|---|---|---|---|---|
+//! | 2024 (the fit's rollouts, this protocol's draws) | 0.222 ± 0.013 | 0.008 ± 0.001 | 0.641 ± 0.010 | 0.163 ± 0.010 | 0.912 ± 0.005 |
 //! | 777 | 0.221 ± 0.011 | 0.008 ± 0.001 | 0.653 ± 0.009 | 0.157 ± 0.009 | 0.915 ± 0.004 |
 //! | 424242 | 0.223 ± 0.012 | 0.008 ± 0.001 | 0.650 ± 0.008 | 0.154 ± 0.009 | 0.910 ± 0.005 |
 //!
-//! (Cabinet sits 0.013 to 0.016 under the paper at both; a fit on more calibration episodes
-//! would centre it.)
+//! (Cabinet sits 0.013 to 0.016 under the paper at both held-out seeds, and Switch 0.016 under it
+//! on the fit's own rollouts with other draws: the old fit's draws were part of its noise. A refit
+//! by the current code, on more calibration episodes, would centre them.)
 //!
 //! cde-envs' integration test `vlm_presets` checks every preset against the paper's value (within
 //! 0.03) on a smaller held-out set by the same protocol (rollout seed 7, 8 + 8 episodes: 0.221 ±
