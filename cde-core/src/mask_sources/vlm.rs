@@ -33,26 +33,56 @@
 //!
 //! # Calibration
 //!
-//! The severities in [`VlmPreset::for_task`] are fitted on **recorded rollouts of the real envs**:
-//! `cde_envs::record_rollouts` in the default env config with the wgpu renderer (84 x 84 wrist
-//! camera), per task [`VlmPreset::CALIBRATION_EPISODES`] episodes of the scripted solver and as
-//! many of uniform random actions, each a whole episode ([`VlmPreset::CALIBRATION_STEPS`] steps,
-//! the kitchen's episode length; Lift's episodes end at 250), from rollout seed
-//! [`VlmPreset::CALIBRATION_SEED`], which also seeds the source. A source draws its detection
-//! outcome once per episode, so one pass over a few dozen episodes would be mostly noise: each
-//! recorded episode is replayed [`VlmPreset::CALIBRATION_DRAWS`] times with fresh error draws
-//! ([`VlmPreset::redrawn`]). The fit matches the paper's mean IoU over frames with the object in
-//! view to within [`VlmPreset::CALIBRATION_TOLERANCE`].
+//! The severities in [`VlmPreset::for_task`] are fitted on **recorded rollouts of the real envs**
+//! by the protocol `cargo xtask iou` measures with, so the two agree:
 //!
-//! `cargo xtask iou --calibrate` re-runs the fit and prints the severities to paste into
-//! [`VlmPreset::for_task`]; cde-envs' integration test `vlm_presets` checks every preset against
-//! the paper's value (within 0.05) on rollouts from other seeds. Re-run the fit after any change to
-//! the scenes, the camera, the renderer or the scripted policies: the IoU a profile reaches depends
-//! on how large and how well separated the objects are in the frames. (The synthetic episodes of
-//! [`SyntheticScene`](super::SyntheticScene), on which earlier severities were fitted, give other
-//! IoUs at the same severity; they remain for tests of the error model.) The paper's IoU table was
-//! measured with Grounded-SAM2 run on each image separately; its training masks used first-frame
-//! segmentation plus tracking, which is what this model imitates.
+//! - **Rollouts**: `cde_envs::rollouts_with` in the default env config with the wgpu renderer
+//!   (84 x 84 wrist camera), per task [`VlmPreset::PROTOCOL_EPISODES`] episodes of the scripted
+//!   solver and as many of uniform random actions, each a whole episode
+//!   ([`VlmPreset::PROTOCOL_STEPS`] steps, the kitchen's episode length; Lift's end at 250).
+//! - **Source**: built from the rollout seed as a run builds its source from the run seed
+//!   ([`mask_source_seed`](super::mask_source_seed)); reset with each episode's seed, so the first
+//!   draw of each episode is exactly what an agent trained on those frames would be given.
+//! - **Draws**: each recorded episode is measured with [`VlmPreset::PROTOCOL_DRAWS`] error draws
+//!   ([`iou_report_redrawn`]). The source never changes the frames, so every draw has the
+//!   distribution of the one draw an agent sees and the mean's expectation is the same as with one
+//!   draw; but a source draws its detection outcome once per episode, so one draw over 64 episodes
+//!   leaves a standard error of 0.02 to 0.04 on Microwave, Switch and Cabinet (the numbers at rollout
+//!   seeds 777 and 424242 that looked 0.04 to 0.09 low in issue 12 were within two such errors),
+//!   while the spread between trajectories is small (about 0.05 per episode).
+//! - **Statistic**: the mean IoU over frames with the object in view, pooled over episodes and
+//!   draws, with its standard error over recorded episodes, the independent unit
+//!   ([`IouReport::standard_error_visible`](super::IouReport::standard_error_visible)).
+//!
+//! The fit uses rollout seed [`VlmPreset::CALIBRATION_SEED`] and matches the paper's IoU to within
+//! [`VlmPreset::CALIBRATION_TOLERANCE`] on that set; `cargo xtask iou --calibrate` re-runs it and
+//! prints the severities to paste into [`VlmPreset::for_task`] (about 9 minutes on 2 idle cores,
+//! the bisection's passes over 64 episodes x 48 draws dominating; over 10 minutes when the cores
+//! are shared). The shipped severities come from the fit of issue 6 on these rollouts, sizes and
+//! draw count (fitted IoU microwave 0.229, knob 0.008, switch 0.655, cabinet 0.169, lift 0.910),
+//! whose source was seeded with the raw seed and redrew every copy of an episode: the same
+//! distribution of errors, other random numbers. On held-out rollout seeds, by `cargo xtask iou`'s
+//! default protocol (mean ± standard error; paper 0.228 / 0.007 / 0.657 / 0.170 / 0.910):
+//!
+//! | rollout seed | microwave | knob | switch | cabinet | lift |
+//! |---|---|---|---|---|---|
+//! | 2024 (the fit's rollouts, this protocol's draws) | 0.222 ± 0.013 | 0.008 ± 0.001 | 0.641 ± 0.010 | 0.163 ± 0.010 | 0.912 ± 0.005 |
+//! | 777 | 0.221 ± 0.011 | 0.008 ± 0.001 | 0.653 ± 0.009 | 0.157 ± 0.009 | 0.915 ± 0.004 |
+//! | 424242 | 0.223 ± 0.012 | 0.008 ± 0.001 | 0.650 ± 0.008 | 0.154 ± 0.009 | 0.910 ± 0.005 |
+//!
+//! (Cabinet sits 0.013 to 0.016 under the paper at both held-out seeds, and Switch 0.016 under it
+//! on the fit's own rollouts with other draws: the old fit's draws were part of its noise. A refit
+//! by the current code, on more calibration episodes, would centre them.)
+//!
+//! cde-envs' integration test `vlm_presets` checks every preset against the paper's value (within
+//! 0.03) on a smaller held-out set by the same protocol (rollout seed 7, 8 + 8 episodes: 0.221 ±
+//! 0.023, 0.009 ± 0.002, 0.664 ± 0.017, 0.160 ± 0.016, 0.920 ± 0.009; 40 s of 2 cores). Re-run the fit after any
+//! change to the scenes, the camera, the renderer or the scripted policies: the IoU a profile
+//! reaches depends on how large and how well separated the objects are in the frames. (The
+//! synthetic episodes of [`SyntheticScene`](super::SyntheticScene), on which earlier severities
+//! were fitted, give other IoUs at the same severity; they remain for tests of the error model.)
+//! The paper's IoU table was measured with Grounded-SAM2 run on each image separately; its
+//! training masks used first-frame segmentation plus tracking, which is what this model imitates.
 
 use std::borrow::Borrow;
 use std::collections::VecDeque;
@@ -66,7 +96,7 @@ use crate::mask::Mask;
 use crate::mask_source::MaskSource;
 use crate::task::TaskSpec;
 
-use super::iou::{RecordedEpisode, iou_report, paper_vlm_iou};
+use super::iou::{RecordedEpisode, iou_report_redrawn, paper_vlm_iou};
 use super::{check_frame, mix_seed};
 
 /// The error rates of a VLM-like source at severity 1 (see the [module docs](self)).
@@ -138,30 +168,22 @@ pub struct VlmPreset {
 }
 
 impl VlmPreset {
-    /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`), also the
-    /// source's seed.
+    /// Steps per episode of the IoU protocol, measurement and calibration alike: a whole kitchen
+    /// episode (Lift's end at 250), as an agent trains on whole episodes.
+    pub const PROTOCOL_STEPS: u32 = 280;
+    /// Scripted episodes per task in the IoU protocol (`cargo xtask iou`'s default, and the
+    /// calibration set); as many random-action episodes are added.
+    pub const PROTOCOL_EPISODES: u32 = 32;
+    /// Error draws per recorded episode in the IoU protocol ([`iou_report_redrawn`]). A source
+    /// draws its detection outcome once per episode, so with one draw the mean over 64 episodes
+    /// has a standard error of 0.02 to 0.04 on Microwave, Switch and Cabinet; 48 draws bring it to
+    /// about 0.01, the spread between recorded trajectories being small.
+    pub const PROTOCOL_DRAWS: u32 = 48;
+    /// The rollout seed of the calibration episodes (`cde_envs::record_rollouts`); the source is
+    /// built from it as a run's is ([`mask_source_seed`](super::mask_source_seed)).
     pub const CALIBRATION_SEED: u64 = 2024;
-    /// Scripted episodes per task in the calibration set; as many random-action episodes are added.
-    pub const CALIBRATION_EPISODES: u32 = 32;
-    /// Steps per calibration episode: a whole kitchen episode (Lift's end at 250).
-    pub const CALIBRATION_STEPS: u32 = 280;
-    /// Error draws per recorded episode ([`VlmPreset::redrawn`]).
-    pub const CALIBRATION_DRAWS: u32 = 48;
     /// How close the fitted mean IoU comes to the paper's on the calibration set.
     pub const CALIBRATION_TOLERANCE: f64 = 0.002;
-
-    /// Each of `episodes` `draws` times in a row, the copies' seeds mixed from the episode's seed
-    /// and the draw number: a [`VlmLike`] source draws new errors for each copy (another detection
-    /// outcome, boundary radius, drift and track loss), so the frames of a few recorded episodes
-    /// measure the source's mean IoU over many error draws. Copies are made one at a time.
-    pub fn redrawn(episodes: &[RecordedEpisode], draws: u32) -> impl Iterator<Item = RecordedEpisode> + '_ {
-        episodes.iter().flat_map(move |episode| {
-            (0..draws).map(move |draw| RecordedEpisode {
-                seed: mix_seed(episode.seed, u64::from(draw)),
-                frames: episode.frames.clone(),
-            })
-        })
-    }
 
     /// The preset of task `task_id`.
     ///
@@ -447,6 +469,9 @@ pub struct VlmCalibration {
     pub severity: f64,
     /// Mean IoU (frames with the object in view) at that severity.
     pub mean_iou: f64,
+    /// Its standard error over the recorded episodes
+    /// ([`IouReport::standard_error_visible`](super::IouReport::standard_error_visible)).
+    pub standard_error: f64,
     /// The target it was fitted to.
     pub target_iou: f64,
     /// Mean IoU at severity 0 and 1: the range the profile can reach on these episodes.
@@ -459,15 +484,19 @@ pub struct VlmCalibration {
 /// object in view, see [`ConceptIou::mean_iou_visible`](super::ConceptIou::mean_iou_visible)) on
 /// `episodes()` is `target_iou`, by bisection to within `tolerance` or 30 halvings.
 ///
-/// `episodes` is called once per evaluation and must yield the same episodes each time (a
-/// `Vec`'s iterator, or a seeded [`SyntheticEpisodes`](super::SyntheticEpisodes)); `seed` seeds
-/// the source. An unreachable target (outside the IoU at severities 0 and 1) is an error that
+/// Each evaluation is [`iou_report_redrawn`] with `draws` error draws per episode, the protocol
+/// of `cargo xtask iou`. `episodes` is called once per evaluation and must yield the same
+/// episodes each time (a `Vec`'s iterator, or a seeded
+/// [`SyntheticEpisodes`](super::SyntheticEpisodes)); `seed` seeds the source (pass
+/// [`mask_source_seed`](super::mask_source_seed) of a run seed to draw what a run's source built
+/// from that seed draws). An unreachable target (outside the IoU at severities 0 and 1) is an error that
 /// names the reachable range.
 pub fn calibrate_vlm_severity<F, E>(
     profile: &VlmErrorProfile,
     target_iou: f64,
     tolerance: f64,
     seed: u64,
+    draws: u32,
     episodes: F,
 ) -> Result<VlmCalibration>
 where
@@ -477,12 +506,15 @@ where
 {
     profile.validate()?;
     let mut evaluations = 0;
-    let mut measure = |severity: f64| -> Result<f64> {
+    // (severity, mean IoU, its standard error)
+    let mut measure = |severity: f64| -> Result<(f64, f64, f64)> {
         evaluations += 1;
         let mut source = VlmLike::new("calibration", *profile, severity, seed)?;
-        Ok(iou_report(&mut source, episodes())?.mean_iou_visible())
+        let report = iou_report_redrawn(&mut source, episodes(), draws)?;
+        Ok((severity, report.mean_iou_visible(), report.standard_error_visible()))
     };
-    let (clean, worst) = (measure(0.0)?, measure(1.0)?);
+    let (low, high) = (measure(0.0)?, measure(1.0)?);
+    let (clean, worst) = (low.1, high.1);
     if clean.is_nan() {
         return Err(Error::MaskSource("calibration episodes have no frame with the object in view".to_owned()));
     }
@@ -492,20 +524,26 @@ where
              ({worst:.3} at severity 1 to {clean:.3} at severity 0); make the profile harsher or milder"
         )));
     }
-    let (mut low, mut high) = ((0.0, clean), (1.0, worst));
+    let (mut low, mut high) = (low, high);
     let mut best = if (clean - target_iou).abs() <= (worst - target_iou).abs() { low } else { high };
     for _ in 0..30 {
         if (best.1 - target_iou).abs() <= tolerance {
             break;
         }
-        let middle = 0.5 * (low.0 + high.0);
-        let iou = measure(middle)?;
-        if (iou - target_iou).abs() < (best.1 - target_iou).abs() {
-            best = (middle, iou);
+        let middle = measure(0.5 * (low.0 + high.0))?;
+        if (middle.1 - target_iou).abs() < (best.1 - target_iou).abs() {
+            best = middle;
         }
-        if iou > target_iou { low = (middle, iou) } else { high = (middle, iou) }
+        if middle.1 > target_iou { low = middle } else { high = middle }
     }
-    Ok(VlmCalibration { severity: best.0, mean_iou: best.1, target_iou, range: (clean, worst), evaluations })
+    Ok(VlmCalibration {
+        severity: best.0,
+        mean_iou: best.1,
+        standard_error: best.2,
+        target_iou,
+        range: (clean, worst),
+        evaluations,
+    })
 }
 
 /// Two independent standard normal draws (Box-Muller), from exactly two uniforms.
