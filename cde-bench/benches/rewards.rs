@@ -62,6 +62,7 @@ fn rewards(c: &mut Criterion) {
         reconstruction: None,
         device: &device,
         train_device: &train_device,
+        reward_at_update: true,
     };
 
     let mut group = c.benchmark_group("rewards");

@@ -90,21 +90,22 @@ fn collect(c: &mut Criterion<Clock>) {
             // DRND pays its bonus once an update has set its normalisation.
             agent.update(&batch(16, &mut rng), 10_000).unwrap();
         }
-        let masks_for = |masks: &Vec<u8>| method.uses_masks().then_some(&masks[..]);
+        let masks_for = |masks: &[u8]| -> Option<Vec<u8>> { method.uses_masks().then(|| masks.to_vec()) };
         let mut i = 0usize;
         group.bench_function(format!("{choice}/{method}/act"), |b| {
             b.iter(|| {
                 i += 1;
                 let (obs, masks) = &observations[i % 2];
-                black_box(agent.act(obs, masks_for(masks), None, 10_000, false).unwrap())
+                black_box(agent.act(obs, masks_for(masks).as_deref(), None, 10_000, false).unwrap())
             })
         });
         group.bench_function(format!("{choice}/{method}/collect+act"), |b| {
             b.iter(|| {
                 i += 1;
                 let (obs, masks) = &observations[i % 2];
-                let reward = agent.collection_rewards(obs, masks_for(masks), 1, 10_000).unwrap();
-                black_box((reward, agent.act(obs, masks_for(masks), None, 10_000, false).unwrap()))
+                let masks = masks_for(masks);
+                let reward = agent.collection_rewards(obs, masks.as_deref(), 1, 10_000).unwrap();
+                black_box((reward, agent.act(obs, masks.as_deref(), None, 10_000, false).unwrap()))
             })
         });
     }
