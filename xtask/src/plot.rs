@@ -110,17 +110,25 @@ impl Metric {
 
 /// Reads `metric` from every run and averages it across the runs of each key, after a trailing
 /// mean over `smooth` logged points per run (1 = raw). Empty cells (a metric not logged yet, such
-/// as the losses before the first update) are skipped.
+/// as the losses before the first update) are skipped, and so is a run that does not log the
+/// metric at all (an RGB run has no `cde/recons_loss`), with a warning; it is an error only when
+/// no run logs it.
 pub fn curves(run_dirs: &[PathBuf], metric: &Metric, smooth: usize) -> Result<BTreeMap<RunKey, Curve>> {
     let mut by_key: BTreeMap<RunKey, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    let mut missing = None;
     for run in run_dirs {
         let key = RunKey::of_run(run)?;
         let path = run.join(metric.file);
         let (header, rows) = csvlog::read(&path)?;
         let frames = csvlog::column(&header, &rows, "frame").with_context(|| format!("{} has no frame column", path.display()))?;
-        let values = csvlog::column(&header, &rows, &metric.column).with_context(|| {
-            format!("{} has no `{}` column; it has: {}", path.display(), metric.column, header.join(", "))
-        })?;
+        let Some(values) = csvlog::column(&header, &rows, &metric.column) else {
+            let message = format!("{} has no `{}` column; it has: {}", path.display(), metric.column, header.join(", "));
+            if run_dirs.len() > 1 {
+                eprintln!("warning: {message}; that run is left out of the figure");
+            }
+            missing.get_or_insert(message);
+            continue;
+        };
         let logged: Vec<(f64, f64)> = frames.into_iter().zip(values).filter(|(_, v)| v.is_finite()).collect();
         let points = by_key.entry(key).or_default();
         for (index, (frame, _)) in logged.iter().enumerate() {
@@ -128,6 +136,9 @@ pub fn curves(run_dirs: &[PathBuf], metric: &Metric, smooth: usize) -> Result<BT
             let mean = window.iter().map(|(_, v)| v).sum::<f64>() / window.len() as f64;
             points.entry(*frame as u64).or_default().push(mean);
         }
+    }
+    if let (true, Some(message)) = (by_key.is_empty(), missing) {
+        bail!(message);
     }
     Ok(by_key
         .into_iter()
@@ -396,6 +407,12 @@ mod tests {
         let missing = curves(std::slice::from_ref(&run), &Metric::parse("train:nope").unwrap(), 1).unwrap_err();
         assert!(format!("{missing:#}").contains("has no `nope` column; it has: frame, episode_reward"), "{missing:#}");
         assert!(Metric::parse("test:x").is_err() && Metric::parse("eval:").is_err());
+        // A run that does not log the metric (an RGB run has no reconstruction loss) is left out
+        // of a figure of several runs; the others are still drawn.
+        let other = fake_run(dir.path(), 1, &[0.0]);
+        std::fs::write(other.join("train.csv"), "frame,episode_reward\n100,2\n").unwrap();
+        let both = curves(&[run.clone(), other], &metric, 1).unwrap();
+        assert_eq!(both.values().map(Vec::len).sum::<usize>(), 2, "only the run that logs it");
     }
 
     #[test]
