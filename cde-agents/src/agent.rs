@@ -544,8 +544,7 @@ impl Agent {
             return Ok(total);
         }
         self.check_observations(obs, masks, count)?;
-        let components = self.config.method.components();
-        if masks.is_none() && (components.mask_input || components.positive_embedding || components.pixel_reward) {
+        if masks.is_none() && self.config.method.uses_masks() {
             return Err(Error::MasksRequired {
                 method: self.config.method.to_string(),
                 why: "its collection-time intrinsic reward reads the given mask of o_{t+1}",
@@ -781,8 +780,8 @@ impl Agent {
             Some(model) => {
                 let decoder = model.decoder.valid();
                 let embeddings = model.head.valid().forward(next_repr.clone());
-                let masks = batch.last_next_obs_masks();
                 if wants_next_recon {
+                    let masks = batch.last_next_obs_masks();
                     let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.device);
                     let logits = decoder.forward(embeddings.c_plus.clone());
                     if let Some(r) = reconstruction.as_mut() {

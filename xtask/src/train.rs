@@ -309,7 +309,7 @@ impl Workspace {
         let (mut interrupted, mut out_of_time) = (false, false);
         let mut batch = cde_core::Batch::default();
         let mut timing = Timing::default();
-        let mut measures = EpisodeMeasures::default();
+        let mut measures = EpisodeMeasures::new();
 
         while self.state.global_step < num_train_steps {
             if stop.load(Ordering::SeqCst) {
