@@ -6,50 +6,36 @@
 //! `CDE_BENCH_DEVICE=wgpu` runs it on the GPU device instead of flex; `CDE_BENCH_CLOCK=cpu`
 //! measures CPU-seconds of the process instead of wall time.
 
+cde_bench::use_mimalloc!();
+
 use std::hint::black_box;
 use std::time::Duration;
 
-use cde_agents::burn::module::Module;
 use cde_agents::burn::tensor::{Tensor, TensorData};
-use cde_agents::{Encoder, EncoderConfig};
+use cde_bench::cases::EncoderCase;
 use cde_bench::{Clock, bench_device};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 fn encoder(c: &mut Criterion<Clock>) {
     let (choice, device) = bench_device();
-    let device = device.autodiff();
-    let encoder = Encoder::new(EncoderConfig { input_channels: 9, num_filters: 32 }, &device, 0);
     let mut group = c.benchmark_group("encoder");
     group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(20));
     for batch in [64usize, 256] {
-        let pixels: Vec<f32> = (0..batch * 9 * 84 * 84).map(|i| ((i * 2654435761) >> 24) as u8 as f32).collect();
-        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [batch, 9, 84, 84]), &device.clone().without_autodiff());
+        let case = EncoderCase::new(&device, batch);
         group.throughput(Throughput::Elements(batch as u64));
         // What acting and the next_obs features run: the encoder without autodiff (on flex, the
         // cpu_conv kernels).
-        let inference = encoder.valid();
-        group.bench_function(format!("{choice}/forward/{batch}x9x84x84"), |b| {
-            b.iter(|| {
-                let h = inference.forward(obs.clone());
-                black_box(h.sum().into_scalar::<f32>())
-            })
-        });
+        group.bench_function(format!("{choice}/forward/{batch}x9x84x84"), |b| b.iter(|| black_box(case.forward())));
         // Burn's autodiff through the convs (burn-flex's generic conv weight gradient).
         group.bench_function(format!("{choice}/forward_backward_autodiff/{batch}x9x84x84"), |b| {
             b.iter(|| {
-                let h = encoder.forward(Tensor::from_inner(obs.clone()));
+                let h = case.encoder().forward(Tensor::from_inner(case.obs().clone()));
                 let grads = h.sum().backward();
                 black_box(grads)
             })
         });
         // What the agent's update runs: the taped forward and the hand-written backward.
-        group.bench_function(format!("{choice}/forward_backward/{batch}x9x84x84"), |b| {
-            b.iter(|| {
-                let (h, tape) = encoder.forward_taped(obs.clone());
-                let grads = encoder.backward(tape, h.ones_like());
-                black_box(grads)
-            })
-        });
+        group.bench_function(format!("{choice}/forward_backward/{batch}x9x84x84"), |b| b.iter(|| black_box(case.forward_backward())));
     }
     group.finish();
 }

@@ -3,6 +3,8 @@
 //! newest frame, running normalisation) and RGBM's pixel count. Reported per batch; no Python
 //! reference exists for these. `CDE_BENCH_DEVICE=wgpu` runs them on the GPU device.
 
+cde_bench::use_mimalloc!();
+
 use std::hint::black_box;
 use std::time::Duration;
 

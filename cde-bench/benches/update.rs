@@ -8,59 +8,31 @@
 //! CPU time: `CDE_BENCH_CLOCK=cpu` reports CPU-seconds of the process per update, the figure the
 //! script prints as `cpu_s_per_update`. `CDE_BENCH_DEVICE=wgpu` runs the update on the GPU device.
 
+cde_bench::use_mimalloc!();
+
 use std::hint::black_box;
 use std::time::Duration;
 
 use cde_agents::{Agent, AgentConfig, Method};
 use cde_core::Batch;
+use cde_bench::cases::UpdateCase;
 use cde_bench::{Clock, bench_device};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn batch(batch_size: usize, rng: &mut ChaCha8Rng) -> Batch {
-    let frames = batch_size * 9 * 84 * 84;
-    let masks = batch_size * 3 * 84 * 84;
-    Batch {
-        batch_size,
-        frame_stack: 3,
-        height: 84,
-        width: 84,
-        num_concepts: 1,
-        action_dim: 4,
-        obs: (0..frames).map(|_| rng.random()).collect(),
-        next_obs: (0..frames).map(|_| rng.random()).collect(),
-        obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
-        next_obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
-        action: (0..batch_size * 4).map(|_| rng.random_range(-1.0..1.0)).collect(),
-        reward: (0..batch_size).map(|_| rng.random_range(0.0..3.0)).collect(),
-        discount: vec![0.99f32.powi(3); batch_size],
-        ee_pos: vec![0.0; batch_size * 3],
-        ..Batch::default()
-    }
-    .with_unshifted_counts()
-}
 
 fn update(c: &mut Criterion<Clock>) {
     let (choice, device) = bench_device();
     let sizes: Vec<usize> = std::env::var("CDE_BENCH_BATCHES")
         .map(|s| s.split(',').map(|b| b.trim().parse().expect("CDE_BENCH_BATCHES: comma-separated sizes")).collect())
         .unwrap_or_else(|_| vec![64, 256]);
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut group = c.benchmark_group("update");
     group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(30));
     for method in [Method::Rgb, Method::Cde] {
-        let mut agent = Agent::new(AgentConfig::for_method(method), &device, 0).unwrap();
         for &batch_size in &sizes {
-            let batch = batch(batch_size, &mut rng);
+            let mut case = UpdateCase::new(method, &device, batch_size).unwrap();
             group.throughput(Throughput::Elements(1));
-            let mut step = 10_000u64;
-            group.bench_function(format!("{choice}/{method}/{batch_size}x9x84x84"), |b| {
-                b.iter(|| {
-                    step += 2;
-                    black_box(agent.update(&batch, step).unwrap())
-                })
-            });
+            group.bench_function(format!("{choice}/{method}/{batch_size}x9x84x84"), |b| b.iter(|| black_box(case.run().unwrap())));
         }
     }
     group.finish();
@@ -88,7 +60,7 @@ fn collect(c: &mut Criterion<Clock>) {
         let mut agent = Agent::new(AgentConfig::for_method(method), &device, 0).unwrap();
         if method.components().drnd {
             // DRND pays its bonus once an update has set its normalisation.
-            agent.update(&batch(16, &mut rng), 10_000).unwrap();
+            agent.update(&Batch::random(16, 16), 10_000).unwrap();
         }
         let masks_for = |masks: &[u8]| -> Option<Vec<u8>> { method.uses_masks().then(|| masks.to_vec()) };
         let mut i = 0usize;

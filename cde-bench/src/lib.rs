@@ -1,18 +1,30 @@
 //! Criterion benchmarks of CDE-rs (`benches/`): replay sampling, rendering, env steps, the
 //! encoder, the intrinsic rewards and full agent updates. This library holds what the benchmarks
-//! share: the clock, the device choice and the allocator.
+//! share: the clock, the device choice, the allocator, and the timed [`cases`] that both the
+//! criterion benches and `cargo xtask bench` (no criterion or cargo needed where it runs) measure.
 //!
 //! The Python references in `shared/peers` report time per *CPU-second* of the process (all
 //! threads), because the project machines are shared and wall-clock time depends on whatever else
 //! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
 //! update) measure the same thing; the default is criterion's wall clock.
 
-/// The benchmarks that use this crate (encoder, update, rewards) measure with the allocator
-/// `cargo xtask` trains with (see its `main.rs`): glibc's malloc would unmap and re-fault every
-/// tensor above 32 MiB. [`criterion`] also turns mimalloc's purging off, as xtask does. (The
-/// render, replay and env-step benchmarks do not link it and keep the system allocator.)
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+pub mod cases;
+
+pub use mimalloc;
+
+/// Makes mimalloc the global allocator of the binary that calls it (once, at the crate root): the
+/// allocator `cargo xtask` trains with (see its `main.rs`), since glibc's malloc would unmap and
+/// re-fault every tensor above 32 MiB. [`criterion`] also turns mimalloc's purging off, as xtask
+/// does. The encoder, update and rewards benchmarks call it; the render, replay and env-step ones
+/// keep the system allocator. (A library cannot set the allocator of `xtask`, which links this
+/// crate for `xtask bench` and sets its own.)
+#[macro_export]
+macro_rules! use_mimalloc {
+    () => {
+        #[global_allocator]
+        static ALLOCATOR: $crate::mimalloc::MiMalloc = $crate::mimalloc::MiMalloc;
+    };
+}
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};

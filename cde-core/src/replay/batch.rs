@@ -94,6 +94,36 @@ impl Batch {
         self.newest_frame_masks(&self.next_obs_masks)
     }
 
+    /// A batch of random data at the paper's sizes (`B x 9 x 84 x 84` frames, one concept whose
+    /// masks are ~10% on, four action components, n-step rewards in `0..3`, discount 0.99^3), the
+    /// same for a seed: what the update benchmarks (criterion's `update` and `xtask bench`) time.
+    /// An update's cost does not depend on the values, only on the sizes.
+    pub fn random(batch_size: usize, seed: u64) -> Batch {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let (frame_stack, side, num_concepts, action_dim) = (3, 84, 1, 4);
+        let frames = batch_size * 3 * frame_stack * side * side;
+        let masks = batch_size * frame_stack * num_concepts * side * side;
+        Batch {
+            batch_size,
+            frame_stack,
+            height: side,
+            width: side,
+            num_concepts,
+            action_dim,
+            obs: (0..frames).map(|_| rng.random()).collect(),
+            next_obs: (0..frames).map(|_| rng.random()).collect(),
+            obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
+            next_obs_masks: (0..masks).map(|_| u8::from(rng.random_bool(0.1))).collect(),
+            action: (0..batch_size * action_dim).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            reward: (0..batch_size).map(|_| rng.random_range(0.0..3.0)).collect(),
+            discount: vec![0.99f32.powi(3); batch_size],
+            ee_pos: vec![0.0; batch_size * 3],
+            ..Batch::default()
+        }
+        .with_unshifted_counts()
+    }
+
     /// For a batch built by hand (tests, benchmarks), whose masks are not shifted: sets
     /// `obs_given_counts` and `next_obs_given_counts` to the pixel counts of the newest frame's
     /// masks, and `intrinsic_reward` to zeros if it is empty. [`crate::ReplayBuffer::sample`]
@@ -307,6 +337,21 @@ mod tests {
             }
         }
         out
+    }
+
+    /// `Batch::random` is what the update benchmarks time: the paper's shapes, consistent buffer
+    /// lengths and counts, and the same batch for a seed.
+    #[test]
+    fn random_batches_have_the_paper_shapes_and_repeat_for_a_seed() {
+        let batch = Batch::random(4, 7);
+        assert_eq!(batch.obs_shape(), [4, 9, 84, 84]);
+        assert_eq!(batch.obs.len(), 4 * 9 * 84 * 84);
+        assert_eq!(batch.obs_masks.len(), 4 * 3 * 84 * 84);
+        assert_eq!((batch.action.len(), batch.reward.len(), batch.intrinsic_reward.len()), (16, 4, 4));
+        let on: u32 = batch.obs_given_counts.iter().sum();
+        assert!((2000..3700).contains(&on), "about 10% of 4 x 7056 mask pixels on, got {on}");
+        assert_eq!(batch, Batch::random(4, 7));
+        assert_ne!(batch.obs, Batch::random(4, 8).obs);
     }
 
     #[test]
