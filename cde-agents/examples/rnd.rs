@@ -87,16 +87,16 @@ impl Exploration for Rnd {
     }
 
     fn save_state(&self, record: &mut StateRecord) -> cde_agents::Result<()> {
-        record.put_module("rnd/target", &self.target);
-        record.put_module("rnd/predictor", &self.predictor);
-        record.put_adam("rnd/adam", &self.adam);
+        record.put_module("rnd.target", &self.target);
+        record.put_module("rnd.predictor", &self.predictor);
+        record.put_adam("rnd.adam", &self.adam);
         Ok(())
     }
 
     fn load_state(&mut self, record: &mut StateRecord) -> cde_agents::Result<()> {
-        self.target = record.take_module("rnd/target", self.target.clone())?;
-        self.predictor = record.take_module("rnd/predictor", self.predictor.clone())?;
-        record.take_adam("rnd/adam", &mut self.adam, &self.predictor.devices()[0].clone().without_autodiff())
+        self.target = record.take_module("rnd.target", self.target.clone())?;
+        self.predictor = record.take_module("rnd.predictor", self.predictor.clone())?;
+        record.take_adam("rnd.adam", &mut self.adam, &self.predictor.devices()[0].clone().without_autodiff())
     }
 }
 

@@ -1,7 +1,5 @@
 //! The agent: DrQ-v2 (`act`, `update_critic`, `update_actor`, `update`) with the CDE concept model
-//! and the exploration methods plugged in where the paper puts them, plus checkpoints.
-
-use std::path::{Path, PathBuf};
+//! and the exploration methods plugged in where the paper puts them (checkpoints: `checkpoint.rs`).
 
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -10,7 +8,6 @@ use cde_core::{Batch, Mask, Schedule};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig};
 use crate::cde::{self, ConceptEmbeddings, ConceptHead, ConceptHeadConfig, MaskDecoder, MaskDecoderConfig};
@@ -23,21 +20,13 @@ use crate::exploration::{
 use crate::init::LayerInit;
 use crate::metrics::{Metrics, names};
 use crate::params::{non_finite, soft_update};
-use crate::record::StateRecord;
-use crate::rng::{RngState, stream, streams};
-
-/// Version of the checkpoint layout written by [`Agent::save`].
-const CHECKPOINT_FORMAT: u32 = 1;
-/// The checkpoint's manifest: config, counters, and the tensor file's checksum.
-pub const MANIFEST_FILE: &str = "agent.json";
-/// The checkpoint's tensors: networks, optimizer moments, exploration state.
-pub const TENSORS_FILE: &str = "agent.tensors";
+use crate::rng::{stream, streams};
 
 /// The concept head and mask decoder of the CDE variants.
 #[derive(Clone, Debug)]
-struct ConceptModel {
-    head: ConceptHead,
-    decoder: MaskDecoder,
+pub(crate) struct ConceptModel {
+    pub(crate) head: ConceptHead,
+    pub(crate) decoder: MaskDecoder,
 }
 
 /// CDE's reconstruction term of one critic update: the mean BCE (no autodiff, for the metrics),
@@ -94,27 +83,27 @@ struct Encoded {
 /// # Ok::<(), cde_agents::Error>(())
 /// ```
 pub struct Agent {
-    config: AgentConfig,
+    pub(crate) config: AgentConfig,
     schedule: Schedule,
-    seed: u64,
+    pub(crate) seed: u64,
     /// Where inference and the target critic run (no autodiff).
-    device: Device,
+    pub(crate) device: Device,
     /// The same device with autodiff, where the trained networks live.
     train_device: Device,
-    encoder: Encoder,
-    concept: Option<ConceptModel>,
-    actor: Actor,
-    critic: Critic,
-    critic_target: Critic,
+    pub(crate) encoder: Encoder,
+    pub(crate) concept: Option<ConceptModel>,
+    pub(crate) actor: Actor,
+    pub(crate) critic: Critic,
+    pub(crate) critic_target: Critic,
     /// Encoder and concept head (DrQ-v2's `encoder_opt`).
-    encoder_opt: Adam,
-    actor_opt: Adam,
-    critic_opt: Adam,
+    pub(crate) encoder_opt: Adam,
+    pub(crate) actor_opt: Adam,
+    pub(crate) critic_opt: Adam,
     /// The mask decoder's own optimizer.
-    decoder_opt: Adam,
-    explorations: Vec<Box<dyn Exploration>>,
-    rng: ChaCha8Rng,
-    num_updates: u64,
+    pub(crate) decoder_opt: Adam,
+    pub(crate) explorations: Vec<Box<dyn Exploration>>,
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) num_updates: u64,
     encoded: Option<Encoded>,
 }
 
@@ -935,172 +924,4 @@ impl Agent {
             (names::ACTOR_ENT.to_owned(), Tensor::from_data(TensorData::new(vec![entropy as f32], [1]), &self.device)),
         ])
     }
-
-    /// Writes a checkpoint into `dir` (created if needed): [`TENSORS_FILE`] (networks, optimizer
-    /// moments, exploration state) and [`MANIFEST_FILE`] (config, counters, random state, the
-    /// tensor file's CRC32C). Each file is written to a temporary name, synced, then renamed; the
-    /// manifest last, so a crash leaves the previous checkpoint or a detectable mismatch, never a
-    /// silently mixed one.
-    ///
-    /// # Errors
-    /// File-system errors, naming the file.
-    pub fn save(&self, dir: impl AsRef<Path>) -> Result<()> {
-        let dir = dir.as_ref();
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.to_owned(), source })?;
-        let mut record = StateRecord::new();
-        record.put_module("encoder", &self.encoder);
-        record.put_module("actor", &self.actor);
-        record.put_module("critic", &self.critic);
-        record.put_module("critic_target", &self.critic_target);
-        if let Some(model) = &self.concept {
-            record.put_module("concept_head", &model.head);
-            record.put_module("decoder", &model.decoder);
-        }
-        record.put_adam("optim/encoder", &self.encoder_opt);
-        record.put_adam("optim/actor", &self.actor_opt);
-        record.put_adam("optim/critic", &self.critic_opt);
-        record.put_adam("optim/decoder", &self.decoder_opt);
-        record.put_value("agent/rng", &RngState::of(&self.rng));
-        for exploration in &self.explorations {
-            exploration.save_state(&mut record)?;
-        }
-        let tensors_path = dir.join(TENSORS_FILE);
-        let crc = write_atomically(&tensors_path, |tmp| record.write(tmp))?;
-        let manifest = Manifest {
-            format: CHECKPOINT_FORMAT,
-            crate_version: env!("CARGO_PKG_VERSION").to_owned(),
-            config: self.config.clone(),
-            seed: self.seed,
-            num_updates: self.num_updates,
-            explorations: self.explorations.iter().map(|e| e.name().to_owned()).collect(),
-            tensors_file: TENSORS_FILE.to_owned(),
-            tensors_crc32c: crc,
-        };
-        let text = serde_json::to_string_pretty(&manifest).expect("The manifest should serialize");
-        let manifest_path = dir.join(MANIFEST_FILE);
-        write_atomically(&manifest_path, |tmp| {
-            std::fs::write(tmp, text.as_bytes()).map_err(|source| Error::Io { path: tmp.to_owned(), source })?;
-            std::fs::File::open(tmp)
-                .and_then(|f| f.sync_all())
-                .map_err(|source| Error::Io { path: tmp.to_owned(), source })
-        })?;
-        Ok(())
-    }
-
-    /// Loads a checkpoint written by [`Agent::save`] onto `device`: the same networks, optimizer
-    /// states, counters and random state, so training resumes exactly and acting gives the same
-    /// actions. For deployment, act with `eval_mode = true` (CDE then needs no masks).
-    ///
-    /// # Errors
-    /// A missing, corrupt or mismatched file; the error names the file and what is wrong.
-    pub fn load(dir: impl AsRef<Path>, device: &Device) -> Result<Agent> {
-        Agent::load_with_explorations(dir, device, Vec::new())
-    }
-
-    /// [`Agent::load`] for an agent built with [`Agent::with_explorations`]: pass fresh instances
-    /// of the same extra methods; their state is restored from the checkpoint.
-    ///
-    /// # Errors
-    /// As [`Agent::load`], and extra methods that differ from the saved ones.
-    pub fn load_with_explorations(
-        dir: impl AsRef<Path>,
-        device: &Device,
-        extra: Vec<Box<dyn Exploration>>,
-    ) -> Result<Agent> {
-        let dir = dir.as_ref();
-        let manifest_path = dir.join(MANIFEST_FILE);
-        let text = std::fs::read_to_string(&manifest_path).map_err(|e| {
-            Error::checkpoint(&manifest_path, format!("cannot be read ({e}); is `{}` a checkpoint directory?", dir.display()))
-        })?;
-        let manifest: Manifest = serde_json::from_str(&text)
-            .map_err(|e| Error::checkpoint(&manifest_path, format!("is not a valid manifest: {e}")))?;
-        if manifest.format != CHECKPOINT_FORMAT {
-            return Err(Error::checkpoint(
-                &manifest_path,
-                format!("has format {} but this build reads format {CHECKPOINT_FORMAT}", manifest.format),
-            ));
-        }
-        manifest.config.validate().map_err(|e| Error::checkpoint(&manifest_path, format!("holds an invalid config: {e}")))?;
-        let mut agent = Agent::with_explorations(manifest.config.clone(), device, manifest.seed, extra)?;
-        let names: Vec<String> = agent.explorations.iter().map(|e| e.name().to_owned()).collect();
-        if names != manifest.explorations {
-            return Err(Error::checkpoint(
-                &manifest_path,
-                format!("was saved with exploration methods {:?} but this agent has {names:?}", manifest.explorations),
-            ));
-        }
-        let tensors_path = dir.join(&manifest.tensors_file);
-        let (mut record, crc) = StateRecord::read(&tensors_path)?;
-        if crc != manifest.tensors_crc32c {
-            return Err(Error::checkpoint(
-                &tensors_path,
-                format!(
-                    "does not belong to {}: its CRC32C is {crc:08x}, the manifest expects {:08x} (interrupted save?)",
-                    manifest_path.display(),
-                    manifest.tensors_crc32c
-                ),
-            ));
-        }
-        agent.restore(&mut record).map_err(|e| at_file(e, &tensors_path))?;
-        agent.num_updates = manifest.num_updates;
-        Ok(agent)
-    }
-
-    fn restore(&mut self, record: &mut StateRecord) -> Result<()> {
-        self.encoder = record.take_module("encoder", self.encoder.clone())?;
-        self.actor = record.take_module("actor", self.actor.clone())?;
-        self.critic = record.take_module("critic", self.critic.clone())?;
-        self.critic_target = record.take_module("critic_target", self.critic_target.clone())?;
-        if let Some(model) = self.concept.as_mut() {
-            model.head = record.take_module("concept_head", model.head.clone())?;
-            model.decoder = record.take_module("decoder", model.decoder.clone())?;
-        }
-        let device = self.device.clone();
-        record.take_adam("optim/encoder", &mut self.encoder_opt, &device)?;
-        record.take_adam("optim/actor", &mut self.actor_opt, &device)?;
-        record.take_adam("optim/critic", &mut self.critic_opt, &device)?;
-        record.take_adam("optim/decoder", &mut self.decoder_opt, &device)?;
-        let rng: RngState = record.take_value("agent/rng")?;
-        self.rng = rng.restore().map_err(|reason| Error::checkpoint("agent/rng", reason))?;
-        for exploration in &mut self.explorations {
-            exploration.load_state(record)?;
-        }
-        if let Some(reason) = record.leftover() {
-            return Err(Error::checkpoint("", reason));
-        }
-        Ok(())
-    }
-}
-
-/// Puts a record-level error (named by its tensor group) under the file it came from.
-fn at_file(error: Error, file: &Path) -> Error {
-    match error {
-        Error::Checkpoint { path, reason } if path.as_os_str().is_empty() => Error::checkpoint(file, reason),
-        Error::Checkpoint { path, reason } => Error::checkpoint(file, format!("`{}` {reason}", path.display())),
-        other => other,
-    }
-}
-
-/// Runs `write` on `path.tmp`, then renames it over `path`.
-fn write_atomically<T>(path: &Path, write: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
-    let mut tmp = PathBuf::from(path);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    tmp.set_file_name(format!(".{name}.tmp"));
-    let value = write(&tmp)?;
-    std::fs::rename(&tmp, path).map_err(|source| Error::Io { path: path.to_owned(), source })?;
-    Ok(value)
-}
-
-/// The checkpoint manifest ([`MANIFEST_FILE`]).
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Manifest {
-    format: u32,
-    crate_version: String,
-    config: AgentConfig,
-    seed: u64,
-    num_updates: u64,
-    explorations: Vec<String>,
-    tensors_file: String,
-    tensors_crc32c: u32,
 }

@@ -11,7 +11,8 @@
 //! one extension point, the [`Exploration`] trait: CDE's reconstruction reward
 //! ([`ReconstructionReward`]), [`Drnd`] and the pixel-count [`PixelReward`] are implemented with
 //! it, and `examples/rnd.rs` adds plain RND from outside the crate. Checkpoints ([`Agent::save`],
-//! [`Agent::load`]) hold networks, optimizer states, counters and random streams.
+//! [`Agent::load`]) hold networks, optimizer states, counters and random streams; the weights are a
+//! safetensors file that `safetensors.torch.load_file` opens (`checkpoint.rs` names them).
 //!
 //! This crate never samples replay batches, steps environments or writes logs: `cde-core` owns
 //! the replay buffer (its `Batch` arrives shifted and with the n-step return), `xtask` the loop.
@@ -35,6 +36,7 @@
 mod adam;
 mod agent;
 mod cde;
+mod checkpoint;
 mod config;
 mod cpu_conv;
 mod decoder_grad;
@@ -55,7 +57,8 @@ mod test_support;
 pub use burn;
 
 pub use adam::{Adam, AdamConfig};
-pub use agent::{Agent, MANIFEST_FILE, TENSORS_FILE};
+pub use agent::Agent;
+pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
 pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, gate_from_counts, gate_from_logits, mix};
 pub use config::{
     AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource,

@@ -87,7 +87,7 @@ pub(crate) fn host_params<M: Module>(module: &M) -> BTreeMap<String, HostTensor>
     collect.out
 }
 
-/// Rebuilds `module` with the values in `source` (keyed by path, under `prefix/`), keeping its
+/// Rebuilds `module` with the values in `source` (keyed by path, under `prefix.`), keeping its
 /// parameter ids and gradient settings. Used entries are removed from `source`; a missing entry or
 /// a shape mismatch is an error naming the parameter.
 pub(crate) fn load_params<M: Module>(
@@ -112,7 +112,7 @@ pub(crate) fn load_params<M: Module>(
             if self.error.is_some() {
                 return param;
             }
-            let key = format!("{}/{}", self.prefix, joined(&self.path));
+            let key = format!("{}.{}", self.prefix, joined(&self.path));
             let (id, tensor, mapper) = param.consume();
             let Some(stored) = self.source.remove(&key) else {
                 self.error = Some(format!("has no tensor `{key}` (saved by another method or version?)"));
@@ -252,20 +252,20 @@ mod tests {
         let source_pair = constant_pair(2.5, &device);
         let mut entries: BTreeMap<String, HostTensor> = host_params(&source_pair)
             .into_iter()
-            .map(|(k, v)| (format!("pair/{k}"), v))
+            .map(|(k, v)| (format!("pair.{k}"), v))
             .collect();
-        assert!(entries.contains_key("pair/first.weight"));
-        assert!(entries.contains_key("pair/second.bias"));
+        assert!(entries.contains_key("pair.first.weight"));
+        assert!(entries.contains_key("pair.second.bias"));
         let loaded = load_params(constant_pair(0.0, &device), "pair", &mut entries).unwrap();
         assert!(entries.is_empty());
         assert_eq!(host_params(&loaded), host_params(&source_pair));
 
         let mut wrong: BTreeMap<String, HostTensor> = host_params(&source_pair)
             .into_iter()
-            .map(|(k, v)| (format!("pair/{k}"), v))
+            .map(|(k, v)| (format!("pair.{k}"), v))
             .collect();
-        wrong.get_mut("pair/first.weight").unwrap().dims = vec![2, 3];
+        wrong.get_mut("pair.first.weight").unwrap().dims = vec![2, 3];
         let err = load_params(constant_pair(0.0, &device), "pair", &mut wrong).unwrap_err();
-        assert!(err.contains("pair/first.weight") && err.contains("[2, 3]"), "{err}");
+        assert!(err.contains("pair.first.weight") && err.contains("[2, 3]"), "{err}");
     }
 }

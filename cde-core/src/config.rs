@@ -135,6 +135,14 @@ pub struct RunConfig {
     /// renderer's ids, spec section 3.4).
     #[serde(default = "defaults::mask_source")]
     pub mask_source: MaskSpec,
+    /// Frames between checkpoints (default 10 000, as `eval_every_frames`; an assumption: a
+    /// checkpoint of the paper's CDE agent is ~115 MB). The loop checkpoints at the first episode
+    /// end this many frames after the last checkpoint, and at every stop (the end of the run,
+    /// Ctrl-C, `max_wall_s`); 0 checkpoints only at stops. Finished episodes are on disk either
+    /// way (the replay writes each one), so a killed run loses at most this many frames of agent
+    /// updates, never data.
+    #[serde(default = "defaults::checkpoint_every_frames", deserialize_with = "count")]
+    pub checkpoint_every_frames: u64,
     /// Write an agent snapshot at every evaluation (default false: DrQ-v2 `save_snapshot`).
     #[serde(default = "defaults::save_snapshot")]
     pub save_snapshot: bool,
@@ -149,7 +157,7 @@ pub struct RunConfig {
 impl RunConfig {
     /// The fields that only say how long or where a run runs, not what it is: `--resume` may
     /// change these (recorded in the run's config.toml), and refuses every other field.
-    pub const RESUMABLE_FIELDS: [&'static str; 3] = ["max_wall_s", "num_train_frames", "device"];
+    pub const RESUMABLE_FIELDS: [&'static str; 4] = ["max_wall_s", "num_train_frames", "device", "checkpoint_every_frames"];
 }
 
 /// The defaults, one function per field so serde and [`RunConfig::new`] share them.
@@ -200,6 +208,9 @@ mod defaults {
     }
     pub fn mask_source() -> MaskSpec {
         MaskSpec::GroundTruth
+    }
+    pub fn checkpoint_every_frames() -> u64 {
+        10_000
     }
     pub fn save_snapshot() -> bool {
         false
@@ -259,6 +270,7 @@ impl RunConfig {
             discount: defaults::discount(),
             batch_size: defaults::batch_size(),
             mask_source: defaults::mask_source(),
+            checkpoint_every_frames: defaults::checkpoint_every_frames(),
             save_snapshot: defaults::save_snapshot(),
             max_wall_s: 0.0,
         }
@@ -467,6 +479,7 @@ mod tests {
         assert_eq!(config.num_train_frames, 300_000);
         assert_eq!(config.num_seed_frames, 2_000);
         assert_eq!(config.eval_every_frames, 10_000);
+        assert_eq!(config.checkpoint_every_frames, 10_000);
         assert_eq!(config.num_eval_episodes, 10);
         assert_eq!((config.frame_stack, config.action_repeat, config.image_size), (3, 1, 84));
         assert_eq!((config.nstep, config.discount, config.batch_size), (3, 0.99, 256));

@@ -87,7 +87,8 @@ impl TrainConfig {
     }
 
     /// [`TrainConfig::load`] with `key=value` overrides of the fields that only say how long or
-    /// where the run runs (`run.max_wall_s`, `run.num_train_frames`, `run.device`:
+    /// where the run runs (`run.max_wall_s`, `run.num_train_frames`, `run.device`,
+    /// `run.checkpoint_every_frames`:
     /// [`RunConfig::RESUMABLE_FIELDS`]); any other key is refused, since it would change the
     /// experiment half-way.
     pub fn load_for_resume(path: &Path, overrides: &[String]) -> Result<TrainConfig> {

@@ -322,8 +322,8 @@ fn run_train(args: TrainArgs) -> Result<()> {
         let masks = config.run.mask_source.to_string().replace([':', '/', ' '], "_");
         PathBuf::from("runs").join(format!("{}__{}__{masks}__{}__{time}", config.run.task, config.agent.method, config.run.seed))
     });
-    // An existing run directory with a checkpoint is resumed rather than overwritten.
-    let resume = run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    // An existing run directory (a checkpoint or finished episodes) is resumed, never overwritten.
+    let resume = train::holds_run(&run_dir);
     let summary = if resume {
         println!("{} already holds a run; resuming it", run_dir.display());
         let config = TrainConfig::load(&run_dir.join("config.toml"))?;
@@ -433,7 +433,7 @@ fn run_sweep_line(args: SweepRunArgs) -> Result<()> {
         .with_context(|| format!("{} has no line {} (it has {})", args.manifest.display(), args.index, lines.len()))?;
     let config = TrainConfig::resolve(Preset::Paper, None, &line.all_overrides())?;
     // A preempted or repeated array task resumes its own run directory.
-    let resume = line.run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    let resume = train::holds_run(&line.run_dir);
     let summary = train::train(config, &line.run_dir, resume)?;
     anyhow::ensure!(!summary.interrupted, "sweep line {} was interrupted at step {}", line.index, summary.global_step);
     Ok(())

@@ -1,6 +1,7 @@
 //! `xtask train`: DrQ-v2's training loop (facebookresearch/drqv2 `train.py`) around CDE-rs.
 //!
-//! Per agent step: finish and store the episode when it ended (then log and checkpoint), evaluate
+//! Per agent step: finish and store the episode when it ended (then log, and checkpoint every
+//! `run.checkpoint_every_frames`), evaluate
 //! on schedule, act (uniform for the first `num_expl_steps`), update once the seed frames are in,
 //! step the env (`action_repeat` times), turn its ground-truth masks into the given masks, compute
 //! the intrinsic reward of the transition from the new observation (the paper's Algorithm 1,
@@ -9,6 +10,13 @@
 //! The run directory holds everything: `config.toml` (written first), `train.csv`, `eval.csv`,
 //! `tb/` (TensorBoard), `replay/` (one file per finished episode), `checkpoints/`,
 //! `eval/*.gif` (wrist camera with the given and predicted masks), `ee_positions.csv`.
+//!
+//! Resuming: the replay is the record of what was collected, the checkpoint of what was learnt.
+//! Checkpoints are written at episode ends (and at every stop), so a checkpoint's counters and
+//! the replay agree when it is written; a killed run may then finish more episodes before it
+//! dies. A resumed run keeps those episodes and continues the counters after them
+//! ([`resume_state`]): no collected step is lost or collected twice, and the agent's weights are
+//! the checkpoint's, at most `run.checkpoint_every_frames` older than the data.
 //!
 //! Lines a researcher is meant to change are marked `// algorithm:`.
 
@@ -209,6 +217,8 @@ struct Workspace {
     replay: ReplayBuffer,
     rng: ChaCha8Rng,
     state: LoopState,
+    /// The agent step of the last checkpoint written or loaded.
+    checkpoint_step: Option<u64>,
     started: Instant,
     train_log: CsvLog,
     eval_log: CsvLog,
@@ -231,24 +241,55 @@ impl Workspace {
         for skipped in &report.skipped {
             eprintln!("warning: skipped replay file {}: {}", skipped.path.display(), skipped.reason);
         }
-        let (agent, state) = match resume.then(|| latest_checkpoint(run_dir)).transpose()? {
+        if !resume && !replay.is_empty() {
+            anyhow::bail!(
+                "{} already holds {} finished episodes; continue that run with --resume, or pick another --run-dir",
+                run_dir.display(),
+                replay.num_episodes()
+            );
+        }
+        let checkpoint = if resume { existing_checkpoint(run_dir)? } else { None };
+        let (agent, saved) = match &checkpoint {
             Some(checkpoint) => {
                 let state: LoopState = serde_json::from_slice(
                     &std::fs::read(checkpoint.join("state.json")).with_context(|| format!("reading {}/state.json", checkpoint.display()))?,
                 )
                 .with_context(|| format!("{}/state.json is corrupt", checkpoint.display()))?;
                 let agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
-                println!(
-                    "resuming {} at step {} (episode {}), replay holds {} episodes / {} transitions",
-                    run_dir.display(),
-                    state.global_step,
-                    state.global_episode,
-                    replay.num_episodes(),
-                    replay.num_transitions()
-                );
                 (agent, state)
             }
+            // No checkpoint yet: the agent of step 0 is the one its seed builds.
             None => (Agent::new(config.agent.clone(), &device, config.run.seed)?, LoopState::default()),
+        };
+        let state = if resume {
+            let resumed = resume_state(saved, replay.episodes().map(|e| (e.index(), e.num_steps())));
+            let agent_from = checkpoint.as_ref().map_or("its seed (no checkpoint yet)".to_owned(), |c| c.display().to_string());
+            println!(
+                "resuming {} at step {} (episode {}) with the agent of {agent_from}; replay holds {} episodes / {} transitions",
+                run_dir.display(),
+                resumed.state.global_step,
+                resumed.state.global_episode,
+                replay.num_episodes(),
+                replay.num_transitions()
+            );
+            if resumed.later_episodes > 0 {
+                println!(
+                    "the checkpoint (step {}, episode {}) is older than the replay: the {} episodes ({} steps) finished \
+                     after it are kept and counted, and the agent goes on from its weights of step {} (the updates after \
+                     that were lost with the process)",
+                    saved.global_step, saved.global_episode, resumed.later_episodes, resumed.later_steps, saved.global_step
+                );
+            }
+            if resumed.missing_episodes > 0 {
+                eprintln!(
+                    "warning: {} episodes finished after the checkpoint are not in the replay (skipped as damaged, or \
+                     evicted): the step count leaves out their steps",
+                    resumed.missing_episodes
+                );
+            }
+            resumed.state
+        } else {
+            saved
         };
         // Rows logged after the checkpoint are written again by this run, so step counts stay
         // continuous. Train rows and positions up to the checkpoint's frame were written before it;
@@ -270,6 +311,7 @@ impl Workspace {
             replay,
             rng,
             state,
+            checkpoint_step: checkpoint.is_some().then_some(saved.global_step),
             started: Instant::now(),
             train_log: CsvLog::open(&run_dir.join("train.csv"))?,
             eval_log: CsvLog::open(&run_dir.join("eval.csv"))?,
@@ -411,14 +453,18 @@ impl Workspace {
                 row.extend(std::mem::take(&mut timing).columns());
                 self.log_train(&row)?;
                 (metrics_sum, metrics_count) = (Vec::new(), 0);
-                self.checkpoint()?;
-                timing.store_and_log += lap(&mut clock);
                 // The wall-clock budget is checked between episodes, so stopping loses no
-                // collected step and every invocation makes progress.
+                // collected step and every invocation makes progress; the stop checkpoints below.
                 if run.max_wall_s > 0.0 && self.started.elapsed().as_secs_f64() >= run.max_wall_s {
                     (interrupted, out_of_time) = (true, true);
                     break;
                 }
+                // Checkpoints at episode ends, where the counters and the replay agree; the last
+                // one is written after the final evaluation.
+                if self.checkpoint_due() && self.state.global_step < num_train_steps {
+                    self.checkpoint()?;
+                }
+                timing.store_and_log += lap(&mut clock);
             } else {
                 timing.store_and_log += lap(&mut clock);
             }
@@ -426,7 +472,10 @@ impl Workspace {
         if !interrupted && run.num_eval_episodes > 0 {
             self.evaluate()?;
         }
-        self.checkpoint()?;
+        // Every stop checkpoints: the end of the run, Ctrl-C, the wall-clock budget.
+        if self.checkpoint_step != Some(self.state.global_step) || !interrupted {
+            self.checkpoint()?;
+        }
         self.tb.flush()?;
         progress.finish_and_clear();
         Ok(Summary {
@@ -516,6 +565,14 @@ impl Workspace {
         Ok(())
     }
 
+    /// Whether `run.checkpoint_every_frames` have passed since the last checkpoint (never with 0).
+    fn checkpoint_due(&self) -> bool {
+        let every = self.config.run.checkpoint_every_frames;
+        let repeat = u64::from(self.config.run.action_repeat);
+        let last_frame = self.checkpoint_step.unwrap_or(0) * repeat;
+        every > 0 && self.global_frame() >= last_frame + every
+    }
+
     /// Writes `checkpoints/step_N/{agent/, state.json, config.toml}` under a temporary name, renames
     /// it into place, then points `checkpoints/latest` at it; older checkpoints beyond the newest
     /// two are deleted. A crash at any point leaves the previous checkpoint intact.
@@ -546,6 +603,7 @@ impl Workspace {
         for stale in old.iter().rev().skip(CHECKPOINTS_KEPT) {
             std::fs::remove_dir_all(stale).with_context(|| format!("removing old checkpoint {}", stale.display()))?;
         }
+        self.checkpoint_step = Some(self.state.global_step);
         Ok(())
     }
 }
@@ -697,6 +755,59 @@ fn accumulate<'a>(sum: &mut Vec<(String, f64)>, metrics: impl Iterator<Item = (&
     }
 }
 
+/// What [`resume_state`] found.
+#[derive(Debug, PartialEq)]
+pub struct Resumed {
+    /// The counters to continue from.
+    pub state: LoopState,
+    /// Episodes in the replay finished after the checkpoint.
+    pub later_episodes: u64,
+    /// Their steps.
+    pub later_steps: u64,
+    /// Episodes after the checkpoint's that the replay lacks (below its newest one).
+    pub missing_episodes: u64,
+}
+
+/// The counters a resumed run continues from: the checkpoint's `saved` counters plus the episodes
+/// of the replay (`(index, steps)` of each) that finished after the checkpoint was written, i.e.
+/// those with an index at or past its `global_episode` (a killed run may store several before
+/// the next checkpoint). Those episodes are kept and counted, so frames, episode numbers and env
+/// seeds continue after them and no step is collected twice; only the agent's updates since the
+/// checkpoint are lost. A checkpoint written mid-episode (Ctrl-C) counts the steps of the episode
+/// it cut, which the replay never stored; nothing after it is in the replay.
+pub fn resume_state(saved: LoopState, episodes: impl Iterator<Item = (u64, usize)>) -> Resumed {
+    let mut later: Vec<(u64, usize)> = episodes.filter(|&(index, _)| index >= saved.global_episode).collect();
+    later.sort_unstable();
+    let later_steps: u64 = later.iter().map(|&(_, steps)| steps as u64).sum();
+    let next_episode = later.last().map_or(saved.global_episode, |&(index, _)| index + 1);
+    let later_episodes = later.len() as u64;
+    let missing_episodes = next_episode - saved.global_episode - later_episodes;
+    let state = LoopState { global_step: saved.global_step + later_steps, global_episode: next_episode, ..saved };
+    Resumed { state, later_episodes, later_steps, missing_episodes }
+}
+
+/// Whether `run_dir` holds a run to resume: a checkpoint, or finished episodes in its replay.
+pub fn holds_run(run_dir: &Path) -> bool {
+    let has_episodes = std::fs::read_dir(run_dir.join("replay")).is_ok_and(|entries| {
+        entries.filter_map(|e| e.ok()).any(|e| e.file_name().to_string_lossy().ends_with(".bin"))
+    });
+    has_episodes || run_dir.join(CHECKPOINT_DIR).join(LATEST_FILE).exists()
+}
+
+/// The newest checkpoint of `run_dir`, or `None` when it has none yet (a run killed before its
+/// first checkpoint, whose replay still holds every finished episode).
+fn existing_checkpoint(run_dir: &Path) -> Result<Option<PathBuf>> {
+    if !run_dir.join(CHECKPOINT_DIR).join(LATEST_FILE).exists() {
+        anyhow::ensure!(
+            holds_run(run_dir),
+            "{} holds no run to resume (no checkpoint, no finished episode); start it with --run-dir instead",
+            run_dir.display()
+        );
+        return Ok(None);
+    }
+    latest_checkpoint(run_dir).map(Some)
+}
+
 /// The checkpoint `checkpoints/latest` names in `run_dir`.
 pub fn latest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
     let latest = run_dir.join(CHECKPOINT_DIR).join(LATEST_FILE);
@@ -769,4 +880,49 @@ pub fn eval(checkpoint: &Path, episodes: u32, seed: u64, out: Option<&Path>) -> 
     let rate = f64::from(successes) / f64::from(episodes.max(1));
     println!("success rate {rate:.2} over {episodes} episodes ({})", checkpoint.display());
     Ok(rate)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn saved(global_step: u64, global_episode: u64) -> LoopState {
+        LoopState { global_step, global_episode, total_time_s: 12.5, last_eval_success: Some(0.5) }
+    }
+
+    #[test]
+    fn a_resume_counts_the_episodes_finished_after_the_checkpoint() {
+        // Checkpoint after episodes 0..3 (90 steps); the run stored 3 and 4 before it was killed.
+        let replay = [(0, 30), (1, 30), (2, 30), (3, 25), (4, 30)];
+        let resumed = resume_state(saved(90, 3), replay.into_iter());
+        assert_eq!(resumed.state, LoopState { global_step: 145, global_episode: 5, ..saved(90, 3) });
+        assert_eq!((resumed.later_episodes, resumed.later_steps, resumed.missing_episodes), (2, 55, 0));
+
+        // The replay and the checkpoint agree (the usual case, and Ctrl-C mid-episode, whose
+        // cut episode the checkpoint counts and the replay never stored).
+        let resumed = resume_state(saved(100, 3), replay[..3].iter().copied());
+        assert_eq!(resumed.state, saved(100, 3));
+        assert_eq!((resumed.later_episodes, resumed.missing_episodes), (0, 0));
+
+        // No checkpoint yet: the counters of step 0 plus the whole replay.
+        let resumed = resume_state(LoopState::default(), replay.into_iter());
+        assert_eq!((resumed.state.global_step, resumed.state.global_episode), (145, 5));
+
+        // An episode after the checkpoint that the replay skipped (damaged) is reported.
+        let resumed = resume_state(saved(90, 3), [(0, 30), (4, 30), (1, 30)].into_iter());
+        assert_eq!((resumed.state.global_step, resumed.state.global_episode, resumed.missing_episodes), (120, 5, 1));
+    }
+
+    #[test]
+    fn a_run_directory_holds_a_run_once_it_has_an_episode_or_a_checkpoint() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(!holds_run(dir.path()));
+        std::fs::create_dir_all(dir.path().join("replay")).unwrap();
+        std::fs::write(dir.path().join("replay/episode_000000_30.bin.tmp"), b"").unwrap();
+        assert!(!holds_run(dir.path()), "an unfinished episode is not a run");
+        assert!(existing_checkpoint(dir.path()).unwrap_err().to_string().contains("no run to resume"));
+        std::fs::write(dir.path().join("replay/episode_000000_30.bin"), b"").unwrap();
+        assert!(holds_run(dir.path()));
+        assert_eq!(existing_checkpoint(dir.path()).unwrap(), None);
+    }
 }

@@ -128,6 +128,55 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     for file in ["success_rate.png", "success_rate.svg", "heatmap_run.png"] {
         assert!(figures.join(file).is_file(), "{file} is missing");
     }
+
+    // The weights are a safetensors file named after the modules.
+    let latest = run_dir.join("checkpoints").join(std::fs::read_to_string(run_dir.join("checkpoints/latest")).unwrap().trim());
+    let weights = std::fs::read(latest.join("agent/model.safetensors")).unwrap();
+    let header_len = u64::from_le_bytes(weights[..8].try_into().unwrap()) as usize;
+    let header = String::from_utf8_lossy(&weights[8..8 + header_len]);
+    assert!(header.contains("\"critic.q1.layers.0.weight\"") && header.contains("\"cde.decoder.deconvs.0.weight\""), "{header}");
+
+    // A checkpoint in the format before safetensors is refused, naming the file and the way out.
+    let manifest = latest.join("agent/agent.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    std::fs::write(&manifest, text.replace("\"format\": 2", "\"format\": 1")).unwrap();
+    let output = run(&["train", "--resume", run_dir.to_str().unwrap()]);
+    assert!(!output.status.success());
+    let message = stderr(&output);
+    assert!(message.contains(&manifest.display().to_string()) && message.contains("format 1"), "{message}");
+}
+
+#[test]
+fn a_checkpoint_older_than_the_replay_resumes_after_the_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let mut args = vec!["train", "--run-dir", run_dir.to_str().unwrap()];
+    args.extend_from_slice(TINY);
+    args.push("run.checkpoint_every_frames=60");
+    let output = run(&args);
+    assert!(output.status.success(), "train failed:\n{}", stderr(&output));
+    // Checkpoints at the episode end of frame 60 and at the end (frame 120), not per episode.
+    let mut checkpoints: Vec<String> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with("step_"))
+        .collect();
+    checkpoints.sort();
+    assert_eq!(checkpoints, ["step_000000000060", "step_000000000120"]);
+
+    // As if killed after storing episodes 2 and 3 but before their checkpoint.
+    std::fs::write(run_dir.join("checkpoints/latest"), "step_000000000060").unwrap();
+    let output = run(&["train", "--resume", run_dir.to_str().unwrap(), "run.num_train_frames=180"]);
+    assert!(output.status.success(), "resume failed:\n{}", stderr(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("older than the replay") && stdout.contains("at step 120 (episode 4)"), "{stdout}");
+    // Every episode once, numbered on: 6 files of 30 steps, frames continuous.
+    let names: Vec<String> = episode_files(&run_dir).iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    let expected: Vec<String> = (0..6).map(|i| format!("episode_{i:06}_30.bin")).collect();
+    assert_eq!(names, expected);
+    assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0, 60.0, 90.0, 120.0, 150.0, 180.0]);
+    assert_eq!(read_column(&run_dir.join("eval.csv"), "frame"), [0.0, 60.0, 120.0, 180.0]);
+    assert_eq!(read_column(&run_dir.join("ee_positions.csv"), "frame").len(), 180);
 }
 
 #[test]
@@ -136,15 +185,16 @@ fn a_killed_run_resumes_without_losing_finished_episodes() {
     let run_dir = dir.path().join("run");
     let mut args = vec!["train", "--run-dir", run_dir.to_str().unwrap()];
     args.extend_from_slice(TINY);
-    args.extend_from_slice(&["run.num_train_frames=300", "run.eval_every_frames=100000"]);
+    args.extend_from_slice(&["run.num_train_frames=300", "run.eval_every_frames=100000", "run.checkpoint_every_frames=60"]);
     let mut child = xtask().args(&args).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
 
-    // Kill it (SIGKILL: no chance to clean up) once two episodes are on disk and checkpointed.
+    // Kill it (SIGKILL: no chance to clean up) once three episodes are on disk, the first two
+    // checkpointed (a checkpoint every 60 frames): the replay is usually ahead of the checkpoint.
     let deadline = Instant::now() + Duration::from_secs(600);
     loop {
-        assert!(Instant::now() < deadline, "the run never finished two episodes");
+        assert!(Instant::now() < deadline, "the run never finished three episodes");
         assert!(child.try_wait().unwrap().is_none(), "the run ended before it was killed");
-        if episode_files(&run_dir).len() >= 2 && run_dir.join("checkpoints/latest").exists() {
+        if episode_files(&run_dir).len() >= 3 && run_dir.join("checkpoints/latest").exists() {
             break;
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -159,7 +209,9 @@ fn a_killed_run_resumes_without_losing_finished_episodes() {
     for file in &before {
         assert!(after.contains(file), "{} was lost", file.display());
     }
-    // Step counts continue where the checkpoint left off: one row per 30-step episode.
+    // Every episode stored once: 10 episodes of 30 steps, whatever the checkpoint lagged.
+    assert_eq!(after.len(), 10, "{after:?}");
+    // Step counts continue after the last stored episode: one row per 30-step episode.
     let frames = read_column(&run_dir.join("train.csv"), "frame");
     let expected: Vec<f64> = (1..=frames.len()).map(|i| 30.0 * i as f64).collect();
     assert_eq!(frames, expected, "train.csv frames are continuous");

@@ -344,31 +344,31 @@ impl Exploration for Drnd {
 
     fn save_state(&self, record: &mut StateRecord) -> Result<()> {
         for (i, target) in self.targets.iter().enumerate() {
-            record.put_module(&format!("drnd/target{i}"), target);
+            record.put_module(&format!("drnd.target{i}"), target);
         }
-        record.put_module("drnd/predictor", &self.predictor);
-        record.put_adam("drnd/adam", &self.adam);
-        record.put_tensor("drnd/obs_mean", self.obs_mean.clone());
-        record.put_tensor("drnd/obs_var", self.obs_var.clone());
-        record.put_value("drnd/obs_count", &self.obs_count);
-        record.put_value("drnd/reward_rms", &self.reward_rms);
-        record.put_value("drnd/rng", &RngState::of(&self.rng));
+        record.put_module("drnd.predictor", &self.predictor);
+        record.put_adam("drnd.adam", &self.adam);
+        record.put_tensor("drnd.obs_mean", self.obs_mean.clone());
+        record.put_tensor("drnd.obs_var", self.obs_var.clone());
+        record.put_value("drnd.obs_count", &self.obs_count);
+        record.put_value("drnd.reward_rms", &self.reward_rms);
+        record.put_value("drnd.rng", &RngState::of(&self.rng));
         Ok(())
     }
 
     fn load_state(&mut self, record: &mut StateRecord) -> Result<()> {
         let targets = std::mem::take(&mut self.targets);
         for (i, target) in targets.into_iter().enumerate() {
-            self.targets.push(record.take_module(&format!("drnd/target{i}"), target)?);
+            self.targets.push(record.take_module(&format!("drnd.target{i}"), target)?);
         }
-        self.predictor = record.take_module("drnd/predictor", self.predictor.clone())?;
-        record.take_adam("drnd/adam", &mut self.adam, &self.device)?;
-        self.obs_mean = record.take_tensor("drnd/obs_mean", &self.device)?;
-        self.obs_var = record.take_tensor("drnd/obs_var", &self.device)?;
-        self.obs_count = record.take_value("drnd/obs_count")?;
-        self.reward_rms = record.take_value("drnd/reward_rms")?;
-        let rng: RngState = record.take_value("drnd/rng")?;
-        self.rng = rng.restore().map_err(|reason| Error::checkpoint("drnd/rng", reason))?;
+        self.predictor = record.take_module("drnd.predictor", self.predictor.clone())?;
+        record.take_adam("drnd.adam", &mut self.adam, &self.device)?;
+        self.obs_mean = record.take_tensor("drnd.obs_mean", &self.device)?;
+        self.obs_var = record.take_tensor("drnd.obs_var", &self.device)?;
+        self.obs_count = record.take_value("drnd.obs_count")?;
+        self.reward_rms = record.take_value("drnd.reward_rms")?;
+        let rng: RngState = record.take_value("drnd.rng")?;
+        self.rng = rng.restore().map_err(|reason| Error::checkpoint("drnd.rng", reason))?;
         Ok(())
     }
 }

@@ -200,8 +200,9 @@ pub trait Exploration: Send {
     }
 
     /// Writes everything a resumed run needs (networks, optimizer moments, statistics, random
-    /// state) into `record`, under keys starting with [`Exploration::name`]. Default: nothing, for
-    /// a stateless method.
+    /// state) into `record`, under names starting with [`Exploration::name`] and a dot
+    /// (`drnd.predictor`, so the checkpoint's safetensors names read as module paths). Default:
+    /// nothing, for a stateless method.
     fn save_state(&self, record: &mut StateRecord) -> Result<()> {
         let _ = record;
         Ok(())
