@@ -16,7 +16,7 @@
 //!   the file.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
@@ -233,20 +233,9 @@ fn at_file(error: Error, file: &Path) -> Error {
     }
 }
 
-/// Writes `bytes` to `.NAME.tmp` beside `path`, syncs it, then renames it over `path`.
+/// [`cde_core::write_atomic`], with this crate's error.
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let mut tmp = PathBuf::from(path);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    tmp.set_file_name(format!(".{name}.tmp"));
-    let io = |path: &Path| {
-        let path = path.to_owned();
-        move |source| Error::Io { path, source }
-    };
-    let mut file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-    file.write_all(bytes).map_err(io(&tmp))?;
-    file.sync_all().map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    cde_core::write_atomic(path, bytes).map_err(|source| Error::Io { path: path.to_owned(), source })
 }
 
 #[cfg(test)]

@@ -288,22 +288,6 @@ pub fn actor_loss(q1: Tensor<2>, q2: Tensor<2>) -> Tensor<1> {
     q1.min_pair(q2).mean().neg()
 }
 
-/// log N(action; mu, std) summed over action dimensions, per sample, and the Normal's entropy
-/// summed over dimensions: what DrQ-v2 logs as `actor_logprob` and `actor_ent` (its
-/// `TruncatedNormal` inherits both from `torch.distributions.Normal`). Computed on the host.
-pub fn normal_log_prob_and_entropy(mu: &[f32], action: &[f32], std: f64, action_dim: usize) -> (f64, f64) {
-    let half_log_two_pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let log_std = std.ln();
-    let batch = mu.len() / action_dim;
-    let mut total = 0.0;
-    for (m, a) in mu.iter().zip(action) {
-        let z = (f64::from(*a) - f64::from(*m)) / std;
-        total += -0.5 * z * z - log_std - half_log_two_pi;
-    }
-    let entropy = action_dim as f64 * (0.5 + half_log_two_pi + log_std);
-    (total / batch.max(1) as f64, entropy)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -389,9 +373,5 @@ mod tests {
         assert_eq!(values(critic_loss(q1.clone(), q2.clone(), y)), vec![3.0]);
         // min = [1, 2], loss = -1.5.
         assert_eq!(values(actor_loss(q1, q2)), vec![-1.5]);
-        let (log_prob, entropy) = normal_log_prob_and_entropy(&[0.0, 0.0], &[0.0, 0.0], 1.0, 2);
-        let half_log_two_pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-        assert!((log_prob + 2.0 * half_log_two_pi).abs() < 1e-12);
-        assert!((entropy - 2.0 * (0.5 + half_log_two_pi)).abs() < 1e-12);
     }
 }

@@ -66,7 +66,7 @@ pub use config::{
 };
 pub use cde_core::DeviceKind;
 pub use device::burn_device;
-pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, normal_log_prob_and_entropy, sample_action, td_target};
+pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, sample_action, td_target};
 pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};
 pub use exploration::{

@@ -22,19 +22,14 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
+#[path = "../src/clock.rs"]
+mod clock;
+use clock::process_cpu_time;
+
 const TASK: &str = "microwave";
 const BATCH_SIZES: [usize; 2] = [8, 32];
 
-/// CPU time of this process so far, all threads (`/proc/self/task/*/schedstat`, nanoseconds).
-fn process_cpu_time() -> Duration {
-    let tasks =
-        std::fs::read_dir("/proc/self/task").expect("the CPU-time benchmarks need Linux /proc");
-    let nanos: u64 = tasks
-        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
-        .filter_map(|stat| stat.split_whitespace().next()?.parse::<u64>().ok())
-        .sum();
-    Duration::from_nanos(nanos)
-}
 
 fn random_action(rng: &mut ChaCha8Rng) -> Action {
     Action::new((0..4).map(|_| rng.random_range(-1.0f32..=1.0)).collect())

@@ -19,6 +19,11 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
+#[path = "../src/clock.rs"]
+mod clock;
+use clock::process_cpu_time;
+
 const BATCH_SIZES: [usize; 4] = [1, 16, 64, 256];
 const SIZE: u32 = 84;
 
@@ -478,19 +483,6 @@ fn kitchen_scene(meshes: &Meshes, seed: u64) -> Scene {
     }
 }
 
-/// CPU time of this process so far, all threads: the sum of each thread's on-CPU nanoseconds
-/// (`/proc/self/task/*/schedstat`), which keeps nanosecond resolution where `getrusage` would
-/// round to scheduler ticks. lavapipe's worker threads live as long as the device, so none of
-/// them exits uncounted between two readings.
-fn process_cpu_time() -> Duration {
-    let tasks =
-        std::fs::read_dir("/proc/self/task").expect("the CPU-time benchmarks need Linux /proc");
-    let nanos: u64 = tasks
-        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
-        .filter_map(|stat| stat.split_whitespace().next()?.parse::<u64>().ok())
-        .sum();
-    Duration::from_nanos(nanos)
-}
 
 fn render_batch(c: &mut Criterion) {
     let renderer = RendererBuilder::new()

@@ -14,6 +14,10 @@
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+mod clock;
+
+pub use clock::process_cpu_time;
+
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -54,16 +58,6 @@ impl Clock {
             Clock::ProcessCpu => process_cpu_time(),
         }
     }
-}
-
-/// CPU time consumed by this process so far, all threads.
-pub fn process_cpu_time() -> Duration {
-    let mut time = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `time` is a valid, writable timespec; CLOCK_PROCESS_CPUTIME_ID exists on Linux and
-    // macOS. A failure leaves it zeroed, which the assertion reports.
-    let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut time) };
-    assert_eq!(status, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
-    Duration::new(time.tv_sec as u64, time.tv_nsec as u32)
 }
 
 impl Measurement for Clock {

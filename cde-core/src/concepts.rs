@@ -711,16 +711,11 @@ fn read_cache(path: &Path) -> Result<ConceptCache, ConceptError> {
     }
 }
 
-/// Writes the cache through a temporary file and a rename, so a crash never leaves half a file.
+/// Writes the cache atomically ([`crate::write_atomic`]), so a crash never leaves half a file.
 fn write_cache(path: &Path, cache: &ConceptCache) -> Result<(), ConceptError> {
-    let cache_error = |err: std::io::Error| ConceptError::Cache { path: path.to_owned(), message: err.to_string() };
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(cache_error)?;
-    }
     let text = serde_json::to_string_pretty(cache).expect("the cache serializes");
-    let temporary = path.with_extension("json.tmp");
-    std::fs::write(&temporary, text).map_err(cache_error)?;
-    std::fs::rename(&temporary, path).map_err(cache_error)
+    crate::write_atomic(path, text.as_bytes())
+        .map_err(|err| ConceptError::Cache { path: path.to_owned(), message: err.to_string() })
 }
 
 #[cfg(test)]

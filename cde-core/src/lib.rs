@@ -43,11 +43,13 @@ pub use task::TaskSpec;
 
 mod config;
 mod frame_stack;
+mod fsutil;
 mod replay;
 mod schedule;
 
 pub use config::{DeviceKind, RunConfig, apply_overrides, parse_toml_with_overrides};
 pub use frame_stack::{DEFAULT_FRAME_STACK, FrameStack, hwc_to_chw, stack_frame_indices};
+pub use fsutil::{sync_dir, write_atomic, write_atomic_with};
 pub use replay::{
     Batch, EpisodeBuilder, FrameRecord, LoadReport, RANDOM_SHIFT_PAD, REPLAY_DIR_NAME, ReplayBuffer,
     ReplayError, ReplaySpec, Shift, SkippedFile, StoredEpisode, shift_plane,

@@ -73,7 +73,7 @@ impl CsvLog {
             }))?;
         }
         let bytes = writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-        crate::fsutil::write_atomic(&self.path, &bytes)
+        Ok(cde_core::write_atomic(&self.path, &bytes)?)
     }
 }
 
@@ -113,7 +113,7 @@ pub fn truncate_after(path: &Path, last_frame: u64) -> Result<()> {
         writer.write_record(row.iter().map(|v| if v.is_nan() { String::new() } else { format_value(*v) }))?;
     }
     let bytes = writer.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-    crate::fsutil::write_atomic(path, &bytes)
+    Ok(cde_core::write_atomic(path, &bytes)?)
 }
 
 #[cfg(test)]

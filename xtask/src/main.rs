@@ -13,7 +13,6 @@
 
 mod config;
 mod csvlog;
-mod fsutil;
 mod iou;
 mod plot;
 mod report;
@@ -309,7 +308,7 @@ fn run_train(args: TrainArgs) -> Result<()> {
         let config = TrainConfig::load_for_resume(&path, &overrides)?;
         if !overrides.is_empty() {
             // Recorded, so the run directory says how it was run.
-            crate::fsutil::write_atomic(&path, config.to_toml()?.as_bytes())?;
+            cde_core::write_atomic(&path, config.to_toml()?.as_bytes())?;
             println!("{}: {}", path.display(), overrides.join(" "));
         }
         let summary = train::train(config, run_dir, true)?;
@@ -382,7 +381,7 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         let options = sweep::SlurmOptions { cpus_per_task: args.cpus_per_task, time: args.time, extra: args.sbatch_extra };
         let script = sweep::slurm_script(&manifest, lines.len(), &binary, &options);
         let path = args.out.join("sweep.sbatch");
-        fsutil::write_atomic(&path, script.as_bytes())?;
+        cde_core::write_atomic(&path, script.as_bytes())?;
         println!("wrote {}; submit it with `sbatch {}`", path.display(), path.display());
         return Ok(());
     }

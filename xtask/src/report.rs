@@ -158,7 +158,7 @@ pub fn report(sweep_dir: &Path) -> Result<String> {
     let (results, missing) = collect(&lines)?;
     let mut markdown = render(&results, &missing);
     markdown.push_str(&render_gates(&gate_sources(&lines)));
-    crate::fsutil::write_atomic(&sweep_dir.join("report.md"), markdown.as_bytes())?;
+    cde_core::write_atomic(&sweep_dir.join("report.md"), markdown.as_bytes())?;
     Ok(markdown)
 }
 

@@ -95,7 +95,7 @@ pub fn write_manifest(path: &Path, lines: &[ManifestLine]) -> Result<()> {
         text.push_str(&serde_json::to_string(line)?);
         text.push('\n');
     }
-    crate::fsutil::write_atomic(path, text.as_bytes())
+    Ok(cde_core::write_atomic(path, text.as_bytes())?)
 }
 
 /// Reads a manifest, naming the line that does not parse.

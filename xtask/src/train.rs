@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::TrainConfig;
 use crate::csvlog::{self, CsvLog};
-use crate::fsutil::write_atomic;
+use cde_core::write_atomic;
 use crate::tensorboard::EventWriter;
 use crate::video;
 
@@ -498,7 +498,7 @@ impl Workspace {
             name: self.env.spec().concepts.join(", "),
             position_m: state.grasp_point_m.to_array().map(f64::from),
         };
-        write_atomic(&path, &serde_json::to_vec_pretty(&object)?)
+        Ok(write_atomic(&path, &serde_json::to_vec_pretty(&object)?)?)
     }
 
     fn log_train(&mut self, row: &[(String, f64)]) -> Result<()> {

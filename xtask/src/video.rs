@@ -1,7 +1,6 @@
 //! Evaluation GIFs: the wrist camera beside the masks the agent was given and the masks its
 //! decoder predicts, so a researcher sees at a glance whether the concept head tracks the object.
 
-use std::fs::File;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -67,19 +66,18 @@ fn compose(images: &[Image]) -> RgbaImage {
 
 /// Writes the panels as an animated GIF: camera | given masks | predicted masks.
 pub fn write_gif(path: &Path, panels: &[Panel]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let tmp = dir.join(format!(".{}.tmp", path.file_name().unwrap_or_default().to_string_lossy()));
-    {
-        let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    cde_core::write_atomic_with(path, |file| {
         let mut encoder = GifEncoder::new_with_speed(file, 10);
-        encoder.set_repeat(Repeat::Infinite)?;
+        encoder.set_repeat(Repeat::Infinite).map_err(std::io::Error::other)?;
         for panel in panels {
             let frame = Frame::from_parts(compose(&panel_row(panel)), 0, 0, Delay::from_numer_denom_ms(DELAY_MS, 1));
-            encoder.encode_frame(frame).with_context(|| format!("encoding {}", tmp.display()))?;
+            encoder.encode_frame(frame).map_err(std::io::Error::other)?;
         }
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+        // The encoder writes the GIF trailer when dropped, before the file is synced.
+        drop(encoder);
+        Ok(())
+    })
+    .with_context(|| format!("writing the GIF {}", path.display()))
 }
 
 #[cfg(test)]
@@ -107,7 +105,7 @@ mod tests {
             .collect();
         let path = dir.path().join("eval.gif");
         write_gif(&path, &panels).unwrap();
-        let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(File::open(&path).unwrap())).unwrap();
+        let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap())).unwrap();
         use image::AnimationDecoder;
         let frames = decoder.into_frames().collect_frames().unwrap();
         assert_eq!(frames.len(), 3);

@@ -159,3 +159,22 @@ fn uniform_exploration_then_the_policy() {
     assert_eq!(agent.act(&obs, None, None, 5, true).unwrap(), agent.act(&obs, None, None, 500, true).unwrap());
     assert!(agent.should_update(4) && !agent.should_update(5));
 }
+
+/// `actor_ent` is the entropy of the Normal DrQ-v2's `TruncatedNormal` inherits, summed over the
+/// action's dimensions: `A * (1/2 + ln(2 pi)/2 + ln std)`, std from the schedule at that step.
+#[test]
+fn actor_entropy_is_the_normals_at_the_scheduled_std() {
+    let config = small_config(Method::Rgb);
+    let mut agent = Agent::new(config.clone(), &burn_device(DeviceKind::Flex).unwrap(), 3).unwrap();
+    for step in [0, 50_000] {
+        let metrics = agent.update(&random_batch(&config, 4, step), step).unwrap();
+        let std = config.stddev(step).unwrap();
+        let expected = config.action_dim as f64 * (0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln() + std.ln());
+        let entropy = metrics.get(names::ACTOR_ENT).unwrap();
+        assert!((entropy - expected).abs() < 1e-5 * expected.abs().max(1.0), "step {step}: {entropy} vs {expected}");
+        // A log-density of actions drawn around the mean: finite, and below the density's peak.
+        let log_prob = metrics.get(names::ACTOR_LOGPROB).unwrap();
+        let peak = -(config.action_dim as f64) * (0.5 * (2.0 * std::f64::consts::PI).ln() + std.ln());
+        assert!(log_prob.is_finite() && log_prob <= peak + 1e-5, "step {step}: {log_prob} vs peak {peak}");
+    }
+}

@@ -104,76 +104,21 @@ impl ExternalConfig {
     }
 }
 
+/// The word quoted for a POSIX shell where it needs it (`shlex`).
 fn quote_word(word: &str) -> String {
-    if !word.is_empty() && word.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c)) {
-        word.to_owned()
-    } else {
-        format!("'{}'", word.replace('\'', r"'\''"))
-    }
+    shlex::try_quote(word).map_or_else(|_| format!("{word:?}"), |quoted| quoted.into_owned())
 }
 
-/// Splits a command line into words like a POSIX shell without expansions: whitespace separates,
-/// `'...'` is literal, `"..."` allows `\"` and `\\`, and a backslash outside quotes escapes the
-/// next character. An unterminated quote is an error.
+/// Splits a command line into words like a POSIX shell without expansions (`shlex`, after
+/// Python's `shlex.split`): whitespace separates, `'...'` is literal, `"..."` allows `\"` and
+/// `\\`, a backslash outside quotes escapes the next character, and `#` at a word's start begins
+/// a comment. An unterminated quote or a trailing backslash is an error.
 pub fn split_command_line(line: &str) -> Result<Vec<String>> {
-    let mut words = Vec::new();
-    let mut word = String::new();
-    let mut in_word = false;
-    let mut chars = line.chars();
-    let unterminated = |what: &str| Error::MaskSource(format!("command `{line}` has an unterminated {what}"));
-    while let Some(c) = chars.next() {
-        match c {
-            c if c.is_whitespace() => {
-                if in_word {
-                    words.push(std::mem::take(&mut word));
-                    in_word = false;
-                }
-            }
-            '\'' => {
-                in_word = true;
-                loop {
-                    match chars.next() {
-                        Some('\'') => break,
-                        Some(c) => word.push(c),
-                        None => return Err(unterminated("single quote")),
-                    }
-                }
-            }
-            '"' => {
-                in_word = true;
-                loop {
-                    match chars.next() {
-                        Some('"') => break,
-                        Some('\\') => match chars.next() {
-                            Some(c @ ('"' | '\\')) => word.push(c),
-                            Some(c) => {
-                                word.push('\\');
-                                word.push(c);
-                            }
-                            None => return Err(unterminated("double quote")),
-                        },
-                        Some(c) => word.push(c),
-                        None => return Err(unterminated("double quote")),
-                    }
-                }
-            }
-            '\\' => {
-                in_word = true;
-                match chars.next() {
-                    Some(c) => word.push(c),
-                    None => return Err(unterminated("backslash escape")),
-                }
-            }
-            c => {
-                in_word = true;
-                word.push(c);
-            }
-        }
-    }
-    if in_word {
-        words.push(word);
-    }
-    Ok(words)
+    shlex::split(line).ok_or_else(|| {
+        Error::MaskSource(format!(
+            "command `{line}` has an unterminated quote or a trailing backslash; quote it as a POSIX shell would"
+        ))
+    })
 }
 
 /// One protocol message.
@@ -554,7 +499,8 @@ mod tests {
     fn command_lines_split_like_a_shell() {
         let words = split_command_line(r#"python3  'my script.py' --name "a \"b\"" c\ d"#).unwrap();
         assert_eq!(words, ["python3", "my script.py", "--name", "a \"b\"", "c d"]);
-        assert!(split_command_line("python3 'oops").unwrap_err().to_string().contains("unterminated single quote"));
+        assert!(split_command_line("python3 'oops").unwrap_err().to_string().contains("unterminated quote"));
+        assert!(split_command_line(r"python3 oops\\").is_ok() && split_command_line("python3 oops\\").is_err());
         assert_eq!(split_command_line("  ").unwrap(), Vec::<String>::new());
         let config = ExternalConfig::from_command_line("python3 'my script.py'").unwrap();
         assert_eq!(config.command_line(), "python3 'my script.py'");

@@ -23,8 +23,6 @@
 //! ([`ReplayError::UnsupportedFormat`](super::ReplayError::UnsupportedFormat)), never read with
 //! this layout; the checksum, always the last 4 bytes, tells an intact old file from a damaged one.
 
-use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::episode::{Columns, StoredEpisode};
@@ -37,7 +35,7 @@ const HEADER_BYTES: usize = 44;
 const CHECKSUM_BYTES: usize = 4;
 const FLAG_TERMINATED: u32 = 1;
 /// Suffix of a file that is still being written (or was, when the process died).
-pub(crate) const TEMP_SUFFIX: &str = ".tmp";
+pub(crate) const TEMP_SUFFIX: &str = crate::fsutil::TEMP_SUFFIX;
 
 /// `episode_{index:06}_{num_steps}.bin`: the length in the name lets a restart count
 /// transitions without opening the file (as DrQ-v2's `{time}_{index}_{length}.npz`).
@@ -232,73 +230,18 @@ pub(crate) fn decode(
     })
 }
 
-/// Writes `bytes` to `dir/name` atomically: `name.tmp`, fsync, rename, fsync of the directory.
+/// Writes `bytes` to `dir/name` atomically ([`crate::write_atomic`]: `name.tmp`, fsync, rename,
+/// fsync of the directory).
 pub(crate) fn write_atomically(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf, ReplayError> {
     let path = dir.join(name);
-    let temp = dir.join(format!("{name}{TEMP_SUFFIX}"));
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| ReplayError::Io { path, source }
-    };
-    let mut file = fs::File::create(&temp).map_err(io(&temp))?;
-    file.write_all(bytes).map_err(io(&temp))?;
-    file.sync_all().map_err(io(&temp))?;
-    drop(file);
-    fs::rename(&temp, &path).map_err(io(&path))?;
-    // Make the rename itself durable (the entry lives in the directory).
-    #[cfg(unix)]
-    fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))?;
+    crate::write_atomic(&path, bytes).map_err(|source| ReplayError::Io { path: path.clone(), source })?;
     Ok(path)
 }
 
-/// CRC-32 (IEEE 802.3, the zlib/PNG polynomial), slicing-by-8.
+/// CRC-32 (IEEE 802.3, the zlib/PNG polynomial; `crc32fast`).
 pub(crate) fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    let mut chunks = bytes.chunks_exact(8);
-    for chunk in &mut chunks {
-        let low = u32::from_le_bytes(chunk[..4].try_into().expect("4 bytes")) ^ crc;
-        let high = u32::from_le_bytes(chunk[4..].try_into().expect("4 bytes"));
-        crc = CRC_TABLES[7][(low & 0xff) as usize]
-            ^ CRC_TABLES[6][((low >> 8) & 0xff) as usize]
-            ^ CRC_TABLES[5][((low >> 16) & 0xff) as usize]
-            ^ CRC_TABLES[4][(low >> 24) as usize]
-            ^ CRC_TABLES[3][(high & 0xff) as usize]
-            ^ CRC_TABLES[2][((high >> 8) & 0xff) as usize]
-            ^ CRC_TABLES[1][((high >> 16) & 0xff) as usize]
-            ^ CRC_TABLES[0][(high >> 24) as usize];
-    }
-    for &byte in chunks.remainder() {
-        crc = CRC_TABLES[0][((crc ^ byte as u32) & 0xff) as usize] ^ (crc >> 8);
-    }
-    !crc
+    crc32fast::hash(bytes)
 }
-
-static CRC_TABLES: [[u32; 256]; 8] = {
-    const POLYNOMIAL: u32 = 0xedb8_8320;
-    let mut tables = [[0u32; 256]; 8];
-    let mut i = 0;
-    while i < 256 {
-        let mut crc = i as u32;
-        let mut bit = 0;
-        while bit < 8 {
-            crc = if crc & 1 == 1 { (crc >> 1) ^ POLYNOMIAL } else { crc >> 1 };
-            bit += 1;
-        }
-        tables[0][i] = crc;
-        i += 1;
-    }
-    let mut i = 0;
-    while i < 256 {
-        let mut table = 1;
-        while table < 8 {
-            let previous = tables[table - 1][i];
-            tables[table][i] = (previous >> 8) ^ tables[0][(previous & 0xff) as usize];
-            table += 1;
-        }
-        i += 1;
-    }
-    tables
-};
 
 #[cfg(test)]
 mod tests {
