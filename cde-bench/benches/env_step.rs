@@ -18,7 +18,7 @@ use std::time::Duration;
 use cde_core::{Action, Env, VecEnv};
 use cde_envs::{BatchEnv, EnvConfig, TaskEnv, make_env, make_vec_env};
 use cde_render::RendererBuilder;
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -153,4 +153,10 @@ fn env_step(c: &mut Criterion) {
 }
 
 criterion_group!(benches, env_step);
-criterion_main!(benches);
+
+/// `criterion_main!`, after silencing Mesa's Wayland probe while the process has one thread.
+fn main() {
+    cde_render::set_runtime_dir_if_unset();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

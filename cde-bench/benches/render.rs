@@ -15,7 +15,7 @@ use cde_render::glam::{Mat4, Quat, Vec3};
 use cde_render::{
     Camera, Instance, Light, Material, MeshDesc, MeshId, Renderer, RendererBuilder, Scene,
 };
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -525,4 +525,10 @@ fn render_batch(c: &mut Criterion) {
 }
 
 criterion_group!(benches, render_batch);
-criterion_main!(benches);
+
+/// `criterion_main!`, after silencing Mesa's Wayland probe while the process has one thread.
+fn main() {
+    cde_render::set_runtime_dir_if_unset();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

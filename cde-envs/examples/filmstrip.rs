@@ -112,6 +112,7 @@ fn run(task: &str, args: &Args, renderer: &Arc<cde_render::Renderer>) -> cde_cor
 }
 
 fn main() -> cde_core::Result<()> {
+    cde_render::set_runtime_dir_if_unset();
     let args = Args::parse();
     let tasks: Vec<&str> = if args.task == "all" {
         TaskSpec::ids()

@@ -19,6 +19,7 @@ const ROCK: u16 = 5;
 const TABLE: u16 = 6;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    cde_render::set_runtime_dir_if_unset();
     tracing_subscriber::fmt().with_env_filter("info").init();
     let out_dir = std::env::args()
         .nth(1)

@@ -36,11 +36,13 @@ mod frame;
 mod gpu;
 mod mesh;
 mod renderer;
+mod runtime_dir;
 mod scene;
 
 pub use error::{Error, Result};
 pub use frame::Frame;
 pub use mesh::{MeshDesc, MeshId};
 pub use renderer::{Renderer, RendererBuilder};
+pub use runtime_dir::set_runtime_dir_if_unset;
 pub use scene::{Camera, Instance, Light, Material, Scene};
 pub use {glam, wgpu};

@@ -98,7 +98,7 @@ impl TrainConfig {
             anyhow::ensure!(
                 resumable,
                 "--resume continues {} as it was configured: `{key}` would change the experiment. Only how long \
-                 or where it runs may change: {} (flags --steps, --device)",
+                 or where it runs may change: {} (flags --frames, --device)",
                 path.display(),
                 RunConfig::RESUMABLE_FIELDS.map(|f| format!("run.{f}")).join(", ")
             );

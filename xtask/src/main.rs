@@ -93,6 +93,9 @@ struct TrainArgs {
     device: Option<String>,
     /// Env frames to train for (`run.num_train_frames`; frames = agent steps x action repeat).
     #[arg(long)]
+    frames: Option<u64>,
+    /// The old name of --frames, refused with a pointer to it (it always set frames, not steps).
+    #[arg(long, hide = true)]
     steps: Option<u64>,
     /// Seed of the run (`run.seed`).
     #[arg(long)]
@@ -127,7 +130,7 @@ impl TrainArgs {
         flag("agent.method", self.method.clone());
         flag("run.mask_source", self.masks.clone());
         flag("run.device", self.device.clone());
-        flag("run.num_train_frames", self.steps.map(|v| v.to_string()));
+        flag("run.num_train_frames", self.frames.map(|v| v.to_string()));
         flag("run.seed", self.seed.map(|v| v.to_string()));
         flag("run.batch_size", self.batch_size.map(|v| v.to_string()));
         flag("run.max_wall_s", self.max_wall_s.map(|v| v.to_string()));
@@ -253,6 +256,8 @@ struct ReportArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // Before any thread starts: silences Mesa's "XDG_RUNTIME_DIR is invalid or not set".
+    cde_render::set_runtime_dir_if_unset();
     keep_freed_memory();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -301,6 +306,12 @@ fn run() -> Result<()> {
 }
 
 fn run_train(args: TrainArgs) -> Result<()> {
+    if let Some(steps) = args.steps {
+        anyhow::bail!(
+            "--steps is now --frames: it sets run.num_train_frames, env frames (agent steps x run.action_repeat); \
+             pass --frames {steps} for the same run"
+        );
+    }
     if let Some(run_dir) = &args.resume {
         anyhow::ensure!(args.config.is_none(), "--resume continues a run with its own config.toml; drop --config");
         let path = run_dir.join("config.toml");

@@ -82,9 +82,13 @@ fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
 
     let help = run(&["train", "--help"]);
     let help = String::from_utf8_lossy(&help.stdout);
-    for flag in ["--preset", "--task", "--method", "--masks", "--device", "--steps", "--seed", "--batch-size", "--run-dir", "--resume"] {
+    for flag in ["--preset", "--task", "--method", "--masks", "--device", "--frames", "--seed", "--batch-size", "--run-dir", "--resume"] {
         assert!(help.contains(flag), "--help does not document {flag}");
     }
+    assert!(!help.contains("--steps"), "--steps is the old name of --frames");
+    let output = run(&["train", "--steps", "1000"]);
+    assert!(!output.status.success());
+    assert!(stderr(&output).contains("--frames 1000"), "{}", stderr(&output));
 }
 
 #[test]
@@ -95,6 +99,8 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     args.extend_from_slice(TINY);
     let output = run(&args);
     assert!(output.status.success(), "train failed:\n{}", stderr(&output));
+    // Mesa's Wayland probe is kept quiet (xtask gives itself an XDG_RUNTIME_DIR when it has none).
+    assert!(!stderr(&output).contains("XDG_RUNTIME_DIR"), "{}", stderr(&output));
 
     for file in ["config.toml", "train.csv", "eval.csv", "ee_positions.csv", "checkpoints/latest"] {
         assert!(run_dir.join(file).is_file(), "{file} is missing");
