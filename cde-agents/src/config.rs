@@ -1,5 +1,5 @@
-//! `AgentConfig`: every knob of DrQ-v2, CDE and the baselines, with the paper's or the spec's
-//! defaults (../shared/spec/algorithms.md). Fields the paper leaves open carry `[ASSUMPTION]` in
+//! `AgentConfig`: every knob of DrQ-v2, CDE and the baselines, with the paper's or DrQ-v2's
+//! defaults. Fields the paper leaves open carry `[ASSUMPTION]` in
 //! their docs, with the proposed default.
 
 use serde::{Deserialize, Serialize};

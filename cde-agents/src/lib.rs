@@ -4,7 +4,8 @@
 //! a Burn device.
 //!
 //! [`Agent`] is DrQ-v2 (facebookresearch/drqv2: encoder, actor, double-Q critic, EMA target,
-//! truncated-normal exploration with a schedule, n-step targets from the replay, three Adams). The
+//! truncated-normal exploration with a schedule, n-step targets from the replay, its three Adams
+//! and a fourth for CDE's mask decoder). The
 //! [`Method`] in its [`AgentConfig`] adds the rest: RGBM's mask channels, CDE's concept head (c+
 //! and c- per concept, gated by the mask's visibility p, feeding actor and critic) with its mask
 //! decoder and L = α·L_critic + β·L_recons, and the intrinsic rewards. Those rewards all go through

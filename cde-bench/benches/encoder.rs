@@ -2,7 +2,7 @@
 //! batch 256 and 64: the part of every update that dominates its cost on the CPU. The backward is
 //! timed twice: through Burn's autodiff (`forward_backward_autodiff`) and the hand-written one the
 //! agent uses (`forward_backward`, cde-agents `encoder_grad.rs`), so one run gives their ratio. Compare with
-//! the encoder share of `peers/drqv2_torch_update.py`'s `critic` breakdown on the same machine.
+//! the encoder share of the PyTorch DrQ-v2 update's critic step (README, speed) on the same machine.
 //! `CDE_BENCH_DEVICE=wgpu` runs it on the GPU device instead of flex; `CDE_BENCH_CLOCK=cpu`
 //! measures CPU-seconds of the process instead of wall time.
 

@@ -6,9 +6,8 @@
 //!
 //! Two measurements per case: `env_step/wall_*` (wall clock) and `env_step/cpu_*`, whose "time" is
 //! the CPU time of the whole process (all threads, lavapipe's and rayon's included), so its
-//! throughput reads as env steps per CPU-second. Compare the latter with
-//! `/work/shared/peers/kitchen_fps.py --mode rgbseg --preset fast` (Gymnasium-Robotics
-//! FrankaKitchen-v1, MuJoCo 3.3.7, 84x84 RGB + segmentation: ~16 steps per CPU-second on a project
+//! throughput reads as env steps per CPU-second. Compare the latter with Gymnasium-Robotics
+//! FrankaKitchen-v1 (MuJoCo 3.3.7, 84x84 RGB + segmentation: ~16 steps per CPU-second on a project
 //! machine) run in the same session; the goal is 50x its figure.
 
 use std::hint::black_box;

@@ -5,7 +5,7 @@
 //! `render_batch/cpu_84x84/N`, whose "time" is the CPU time of the whole process (every thread,
 //! lavapipe's rasterizer threads included), so its throughput reads as frames per CPU-second.
 //! Compare the latter with MuJoCo's ~16 RGB + segmentation frames per CPU-second for
-//! FrankaKitchen-v1 at 84x84 on the same machine (`/work/shared/peers/README.md`); the goal is
+//! FrankaKitchen-v1 at 84x84 on the same machine (Gymnasium-Robotics, MuJoCo 3.3.7); the goal is
 //! 50x that (800) per core.
 
 use std::hint::black_box;

@@ -13,7 +13,7 @@
 //! Target: well under 10 ms per batch (a DrQ-v2 update on the CPU takes far longer). The memory
 //! a buffer takes is printed before the timings: measured for the 100k buffer, computed for the
 //! paper's 3e5-step run; set `CDE_BENCH_REPLAY_3E5=1` to also build the 3e5-transition buffer and
-//! measure its resident memory (needs ~7 GiB free). DESIGN.md wants that run to fit in 8 GiB.
+//! measure its resident memory (needs ~7 GiB free); that run should fit in 8 GiB.
 
 use std::hint::black_box;
 

@@ -1,8 +1,8 @@
 //! One full agent update (critic with encoder, actor, target EMA; for CDE also concept head,
 //! decoder and the reconstruction reward) at the paper's sizes: 9x84x84 frames, repr 39200,
-//! hidden 1024, batch 256 and 64, action_dim 4. Compare updates per second with
-//! `peers/drqv2_torch_update.py --batch 256 64 --action-dim 4 --threads 2` run in the same
-//! session (the goal: >= 1.5x PyTorch's updates/s at batch 256). The `collect` group times what
+//! hidden 1024, batch 256 and 64, action_dim 4. Compare updates per second with PyTorch's DrQ-v2
+//! update at the same sizes, 2 threads, run in the same session (the README's speed section; the
+//! goal: >= 1.5x PyTorch's updates/s at batch 256). The `collect` group times what
 //! an env step costs the agent at batch 1: acting alone against the collection-time intrinsic
 //! reward plus acting. On a shared machine compare
 //! CPU time: `CDE_BENCH_CLOCK=cpu` reports CPU-seconds of the process per update, the figure the

@@ -2,9 +2,9 @@
 //! encoder, the intrinsic rewards and full agent updates. This library holds what the benchmarks
 //! share: the clock, the device choice and the allocator.
 //!
-//! The Python references in `shared/peers` report time per *CPU-second* of the process (all
-//! threads), because the project machines are shared and wall-clock time depends on whatever else
-//! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
+//! The PyTorch reference the README's speed section compares with reports time per *CPU-second*
+//! of the process (all threads), because the project machines are shared and wall-clock time
+//! depends on whatever else runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
 //! update) measure the same thing; the default is criterion's wall clock.
 
 /// The benchmarks that use this crate (encoder, update, rewards) measure with the allocator

@@ -30,8 +30,8 @@ use crate::config::{Preset, TrainConfig};
 
 /// mimalloc rather than glibc's malloc: glibc maps and unmaps every allocation above 32 MiB, and a
 /// batch-256 activation of the encoder is 55 MB, so each update would fault its memory in again.
-/// With [`keep_freed_memory`] an update reuses the pages of the one before (a batch-256 update
-/// cost 6.6 CPU-s on glibc, 3.0 on plain mimalloc, 2.4 without purging; cde-bench `update`).
+/// With [`keep_freed_memory`] an update reuses the pages of the one before (the README's speed
+/// section has what it saves).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
