@@ -29,7 +29,6 @@ use clock::process_cpu_time;
 const TASK: &str = "microwave";
 const BATCH_SIZES: [usize; 2] = [8, 32];
 
-
 fn random_action(rng: &mut ChaCha8Rng) -> Action {
     Action::new((0..4).map(|_| rng.random_range(-1.0f32..=1.0)).collect())
 }

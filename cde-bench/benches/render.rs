@@ -483,7 +483,6 @@ fn kitchen_scene(meshes: &Meshes, seed: u64) -> Scene {
     }
 }
 
-
 fn render_batch(c: &mut Criterion) {
     let renderer = RendererBuilder::new()
         .size(SIZE, SIZE)

@@ -241,13 +241,6 @@ impl Workspace {
         for skipped in &report.skipped {
             eprintln!("warning: skipped replay file {}: {}", skipped.path.display(), skipped.reason);
         }
-        if !resume && !replay.is_empty() {
-            anyhow::bail!(
-                "{} already holds {} finished episodes; continue that run with --resume, or pick another --run-dir",
-                run_dir.display(),
-                replay.num_episodes()
-            );
-        }
         let checkpoint = if resume { existing_checkpoint(run_dir)? } else { None };
         let (agent, saved) = match &checkpoint {
             Some(checkpoint) => {
@@ -823,6 +816,13 @@ pub fn latest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
 pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summary> {
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     if !resume {
+        // Checked before config.toml is written, so the run there keeps its own.
+        anyhow::ensure!(
+            !holds_run(run_dir),
+            "{} already holds a run (a checkpoint or finished episodes); continue it with --resume, or pick another \
+             --run-dir",
+            run_dir.display()
+        );
         write_atomic(&run_dir.join("config.toml"), config.to_toml()?.as_bytes())?;
     }
     println!("run directory: {}", run_dir.display());
@@ -924,5 +924,12 @@ mod tests {
         std::fs::write(dir.path().join("replay/episode_000000_30.bin"), b"").unwrap();
         assert!(holds_run(dir.path()));
         assert_eq!(existing_checkpoint(dir.path()).unwrap(), None);
+
+        // A new run refuses it before writing its config.toml over the run's own.
+        std::fs::write(dir.path().join("config.toml"), "the run's own").unwrap();
+        let config = TrainConfig::resolve(crate::config::Preset::Quick, None, &[]).unwrap();
+        let err = train(config, dir.path(), false).unwrap_err().to_string();
+        assert!(err.contains("already holds a run") && err.contains("--resume"), "{err}");
+        assert_eq!(std::fs::read_to_string(dir.path().join("config.toml")).unwrap(), "the run's own");
     }
 }
