@@ -4,14 +4,16 @@
 //! a Burn device.
 //!
 //! [`Agent`] is DrQ-v2 (facebookresearch/drqv2: encoder, actor, double-Q critic, EMA target,
-//! truncated-normal exploration with a schedule, n-step targets from the replay, three Adams). The
+//! truncated-normal exploration with a schedule, n-step targets from the replay, its three Adams
+//! and a fourth for CDE's mask decoder). The
 //! [`Method`] in its [`AgentConfig`] adds the rest: RGBM's mask channels, CDE's concept head (c+
 //! and c- per concept, gated by the mask's visibility p, feeding actor and critic) with its mask
 //! decoder and L = α·L_critic + β·L_recons, and the intrinsic rewards. Those rewards all go through
 //! one extension point, the [`Exploration`] trait: CDE's reconstruction reward
 //! ([`ReconstructionReward`]), [`Drnd`] and the pixel-count [`PixelReward`] are implemented with
 //! it, and `examples/rnd.rs` adds plain RND from outside the crate. Checkpoints ([`Agent::save`],
-//! [`Agent::load`]) hold networks, optimizer states, counters and random streams.
+//! [`Agent::load`]) hold networks, optimizer states, counters and random streams; the weights are a
+//! safetensors file that `safetensors.torch.load_file` opens (`checkpoint.rs` names them).
 //!
 //! This crate never samples replay batches, steps environments or writes logs: `cde-core` owns
 //! the replay buffer (its `Batch` arrives shifted and with the n-step return), `xtask` the loop.
@@ -35,6 +37,7 @@
 mod adam;
 mod agent;
 mod cde;
+mod checkpoint;
 mod config;
 mod cpu_conv;
 mod decoder_grad;
@@ -55,7 +58,8 @@ mod test_support;
 pub use burn;
 
 pub use adam::{Adam, AdamConfig};
-pub use agent::{Agent, MANIFEST_FILE, TENSORS_FILE};
+pub use agent::Agent;
+pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
 pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, gate_from_counts, gate_from_logits, mix};
 pub use config::{
     AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource,
@@ -63,7 +67,7 @@ pub use config::{
 };
 pub use cde_core::DeviceKind;
 pub use device::burn_device;
-pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, normal_log_prob_and_entropy, sample_action, td_target};
+pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, sample_action, td_target};
 pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};
 pub use exploration::{

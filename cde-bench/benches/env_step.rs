@@ -6,9 +6,8 @@
 //!
 //! Two measurements per case: `env_step/wall_*` (wall clock) and `env_step/cpu_*`, whose "time" is
 //! the CPU time of the whole process (all threads, lavapipe's and rayon's included), so its
-//! throughput reads as env steps per CPU-second. Compare the latter with
-//! `/work/shared/peers/kitchen_fps.py --mode rgbseg --preset fast` (Gymnasium-Robotics
-//! FrankaKitchen-v1, MuJoCo 3.3.7, 84x84 RGB + segmentation: ~16 steps per CPU-second on a project
+//! throughput reads as env steps per CPU-second. Compare the latter with Gymnasium-Robotics
+//! FrankaKitchen-v1 (MuJoCo 3.3.7, 84x84 RGB + segmentation: ~16 steps per CPU-second on a project
 //! machine) run in the same session; the goal is 50x its figure.
 
 use std::hint::black_box;
@@ -18,23 +17,17 @@ use std::time::Duration;
 use cde_core::{Action, Env, VecEnv};
 use cde_envs::{BatchEnv, EnvConfig, TaskEnv, make_env, make_vec_env};
 use cde_render::RendererBuilder;
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
+#[path = "../src/clock.rs"]
+mod clock;
+use clock::process_cpu_time;
+
 const TASK: &str = "microwave";
 const BATCH_SIZES: [usize; 2] = [8, 32];
-
-/// CPU time of this process so far, all threads (`/proc/self/task/*/schedstat`, nanoseconds).
-fn process_cpu_time() -> Duration {
-    let tasks =
-        std::fs::read_dir("/proc/self/task").expect("the CPU-time benchmarks need Linux /proc");
-    let nanos: u64 = tasks
-        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
-        .filter_map(|stat| stat.split_whitespace().next()?.parse::<u64>().ok())
-        .sum();
-    Duration::from_nanos(nanos)
-}
 
 fn random_action(rng: &mut ChaCha8Rng) -> Action {
     Action::new((0..4).map(|_| rng.random_range(-1.0f32..=1.0)).collect())
@@ -158,4 +151,10 @@ fn env_step(c: &mut Criterion) {
 }
 
 criterion_group!(benches, env_step);
-criterion_main!(benches);
+
+/// `criterion_main!`, after silencing Mesa's Wayland probe while the process has one thread.
+fn main() {
+    cde_render::set_runtime_dir_if_unset();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -5,7 +5,7 @@
 //! `render_batch/cpu_84x84/N`, whose "time" is the CPU time of the whole process (every thread,
 //! lavapipe's rasterizer threads included), so its throughput reads as frames per CPU-second.
 //! Compare the latter with MuJoCo's ~16 RGB + segmentation frames per CPU-second for
-//! FrankaKitchen-v1 at 84x84 on the same machine (`/work/shared/peers/README.md`); the goal is
+//! FrankaKitchen-v1 at 84x84 on the same machine (Gymnasium-Robotics, MuJoCo 3.3.7); the goal is
 //! 50x that (800) per core.
 
 use std::hint::black_box;
@@ -15,9 +15,14 @@ use cde_render::glam::{Mat4, Quat, Vec3};
 use cde_render::{
     Camera, Instance, Light, Material, MeshDesc, MeshId, Renderer, RendererBuilder, Scene,
 };
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
+#[path = "../src/clock.rs"]
+mod clock;
+use clock::process_cpu_time;
 
 const BATCH_SIZES: [usize; 4] = [1, 16, 64, 256];
 const SIZE: u32 = 84;
@@ -478,20 +483,6 @@ fn kitchen_scene(meshes: &Meshes, seed: u64) -> Scene {
     }
 }
 
-/// CPU time of this process so far, all threads: the sum of each thread's on-CPU nanoseconds
-/// (`/proc/self/task/*/schedstat`), which keeps nanosecond resolution where `getrusage` would
-/// round to scheduler ticks. lavapipe's worker threads live as long as the device, so none of
-/// them exits uncounted between two readings.
-fn process_cpu_time() -> Duration {
-    let tasks =
-        std::fs::read_dir("/proc/self/task").expect("the CPU-time benchmarks need Linux /proc");
-    let nanos: u64 = tasks
-        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok())
-        .filter_map(|stat| stat.split_whitespace().next()?.parse::<u64>().ok())
-        .sum();
-    Duration::from_nanos(nanos)
-}
-
 fn render_batch(c: &mut Criterion) {
     let renderer = RendererBuilder::new()
         .size(SIZE, SIZE)
@@ -533,4 +524,10 @@ fn render_batch(c: &mut Criterion) {
 }
 
 criterion_group!(benches, render_batch);
-criterion_main!(benches);
+
+/// `criterion_main!`, after silencing Mesa's Wayland probe while the process has one thread.
+fn main() {
+    cde_render::set_runtime_dir_if_unset();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -3,9 +3,9 @@
 //! share: the clock, the device choice, the allocator, and the timed [`cases`] that both the
 //! criterion benches and `cargo xtask bench` (no criterion or cargo needed where it runs) measure.
 //!
-//! The Python references in `shared/peers` report time per *CPU-second* of the process (all
-//! threads), because the project machines are shared and wall-clock time depends on whatever else
-//! runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
+//! The PyTorch reference the README's speed section compares with reports time per *CPU-second*
+//! of the process (all threads), because the project machines are shared and wall-clock time
+//! depends on whatever else runs. `CDE_BENCH_CLOCK=cpu` makes the benchmarks that are compared with them (encoder and
 //! update) measure the same thing; the default is criterion's wall clock.
 
 pub mod cases;
@@ -25,6 +25,10 @@ macro_rules! use_mimalloc {
         static ALLOCATOR: $crate::mimalloc::MiMalloc = $crate::mimalloc::MiMalloc;
     };
 }
+
+mod clock;
+
+pub use clock::process_cpu_time;
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -66,16 +70,6 @@ impl Clock {
             Clock::ProcessCpu => process_cpu_time(),
         }
     }
-}
-
-/// CPU time consumed by this process so far, all threads.
-pub fn process_cpu_time() -> Duration {
-    let mut time = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `time` is a valid, writable timespec; CLOCK_PROCESS_CPUTIME_ID exists on Linux and
-    // macOS. A failure leaves it zeroed, which the assertion reports.
-    let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut time) };
-    assert_eq!(status, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
-    Duration::new(time.tv_sec as u64, time.tv_nsec as u32)
 }
 
 impl Measurement for Clock {

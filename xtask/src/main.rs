@@ -18,7 +18,6 @@ mod bundle;
 mod config;
 mod device;
 mod csvlog;
-mod fsutil;
 mod iou;
 mod plot;
 mod report;
@@ -36,8 +35,8 @@ use crate::config::{Preset, TrainConfig};
 
 /// mimalloc rather than glibc's malloc: glibc maps and unmaps every allocation above 32 MiB, and a
 /// batch-256 activation of the encoder is 55 MB, so each update would fault its memory in again.
-/// With [`keep_freed_memory`] an update reuses the pages of the one before (a batch-256 update
-/// cost 6.6 CPU-s on glibc, 3.0 on plain mimalloc, 2.4 without purging; cde-bench `update`).
+/// With [`keep_freed_memory`] an update reuses the pages of the one before (the README's speed
+/// section has what it saves).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -106,6 +105,9 @@ struct TrainArgs {
     device: Option<String>,
     /// Env frames to train for (`run.num_train_frames`; frames = agent steps x action repeat).
     #[arg(long)]
+    frames: Option<u64>,
+    /// The old name of --frames, refused with a pointer to it (it always set frames, not steps).
+    #[arg(long, hide = true)]
     steps: Option<u64>,
     /// Seed of the run (`run.seed`).
     #[arg(long)]
@@ -140,7 +142,7 @@ impl TrainArgs {
         flag("agent.method", self.method.clone());
         flag("run.mask_source", self.masks.clone());
         flag("run.device", self.device.clone());
-        flag("run.num_train_frames", self.steps.map(|v| v.to_string()));
+        flag("run.num_train_frames", self.frames.map(|v| v.to_string()));
         flag("run.seed", self.seed.map(|v| v.to_string()));
         flag("run.batch_size", self.batch_size.map(|v| v.to_string()));
         flag("run.max_wall_s", self.max_wall_s.map(|v| v.to_string()));
@@ -266,6 +268,8 @@ struct ReportArgs {
 }
 
 fn main() -> std::process::ExitCode {
+    // Before any thread starts: silences Mesa's "XDG_RUNTIME_DIR is invalid or not set".
+    cde_render::set_runtime_dir_if_unset();
     keep_freed_memory();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -324,6 +328,12 @@ fn run() -> Result<()> {
 }
 
 fn run_train(args: TrainArgs) -> Result<()> {
+    if let Some(steps) = args.steps {
+        anyhow::bail!(
+            "--steps is now --frames: it sets run.num_train_frames, env frames (agent steps x run.action_repeat); \
+             pass --frames {steps} for the same run"
+        );
+    }
     if let Some(run_dir) = &args.resume {
         anyhow::ensure!(args.config.is_none(), "--resume continues a run with its own config.toml; drop --config");
         let path = run_dir.join("config.toml");
@@ -331,7 +341,7 @@ fn run_train(args: TrainArgs) -> Result<()> {
         let config = TrainConfig::load_for_resume(&path, &overrides)?;
         if !overrides.is_empty() {
             // Recorded, so the run directory says how it was run.
-            crate::fsutil::write_atomic(&path, config.to_toml()?.as_bytes())?;
+            cde_core::write_atomic(&path, config.to_toml()?.as_bytes())?;
             println!("{}: {}", path.display(), overrides.join(" "));
         }
         let summary = train::train(config, run_dir, true)?;
@@ -344,8 +354,8 @@ fn run_train(args: TrainArgs) -> Result<()> {
         let masks = config.run.mask_source.to_string().replace([':', '/', ' '], "_");
         PathBuf::from("runs").join(format!("{}__{}__{masks}__{}__{time}", config.run.task, config.agent.method, config.run.seed))
     });
-    // An existing run directory with a checkpoint is resumed rather than overwritten.
-    let resume = run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    // An existing run directory (a checkpoint or finished episodes) is resumed, never overwritten.
+    let resume = train::holds_run(&run_dir);
     let summary = if resume {
         println!("{} already holds a run; resuming it", run_dir.display());
         let config = TrainConfig::load(&run_dir.join("config.toml"))?;
@@ -404,7 +414,7 @@ fn run_sweep(args: SweepArgs) -> Result<()> {
         let options = sweep::SlurmOptions { cpus_per_task: args.cpus_per_task, time: args.time, extra: args.sbatch_extra };
         let script = sweep::slurm_script(&manifest, lines.len(), &binary, &options);
         let path = args.out.join("sweep.sbatch");
-        fsutil::write_atomic(&path, script.as_bytes())?;
+        cde_core::write_atomic(&path, script.as_bytes())?;
         println!("wrote {}; submit it with `sbatch {}`", path.display(), path.display());
         return Ok(());
     }
@@ -455,7 +465,7 @@ fn run_sweep_line(args: SweepRunArgs) -> Result<()> {
         .with_context(|| format!("{} has no line {} (it has {})", args.manifest.display(), args.index, lines.len()))?;
     let config = TrainConfig::resolve(Preset::Paper, None, &line.all_overrides())?;
     // A preempted or repeated array task resumes its own run directory.
-    let resume = line.run_dir.join(train::CHECKPOINT_DIR).join(train::LATEST_FILE).exists();
+    let resume = train::holds_run(&line.run_dir);
     let summary = train::train(config, &line.run_dir, resume)?;
     anyhow::ensure!(!summary.interrupted, "sweep line {} was interrupted at step {}", line.index, summary.global_step);
     Ok(())
