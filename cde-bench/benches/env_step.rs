@@ -21,10 +21,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
-#[path = "../src/clock.rs"]
-mod clock;
-use clock::process_cpu_time;
+use cde_bench::process_cpu_time;
 
 const TASK: &str = "microwave";
 const BATCH_SIZES: [usize; 2] = [8, 32];

@@ -19,10 +19,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// The one CPU clock (`CLOCK_PROCESS_CPUTIME_ID`), without linking the library's allocator.
-#[path = "../src/clock.rs"]
-mod clock;
-use clock::process_cpu_time;
+use cde_bench::process_cpu_time;
 
 const BATCH_SIZES: [usize; 4] = [1, 16, 64, 256];
 const SIZE: u32 = 84;

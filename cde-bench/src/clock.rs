@@ -1,6 +1,4 @@
-//! The one CPU clock of the benchmarks. The library re-exports it; the render and env-step
-//! benchmarks include this file as a module (`#[path]`) instead of linking the library, so they
-//! keep the system allocator (the library installs mimalloc).
+//! The one CPU clock of the benchmarks and `xtask bench` (the library re-exports it).
 
 use std::time::Duration;
 

@@ -83,7 +83,7 @@ pub fn bundle(args: &BundleArgs) -> Result<Bundle> {
     std::fs::remove_file(&stripped)?;
 
     let script = args.out.join("run.sh");
-    crate::fsutil::write_atomic(&script, DEVICE_SCRIPT.as_bytes())?;
+    cde_core::write_atomic(&script, DEVICE_SCRIPT.as_bytes()).with_context(|| format!("writing {}", script.display()))?;
     set_executable(&script)?;
 
     let torch = args.peers.join("drqv2_torch_update.py");
