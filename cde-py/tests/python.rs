@@ -1,0 +1,40 @@
+//! The Python suite as part of `cargo test --workspace --release`: runs `scripts/test-python.sh`,
+//! which builds the `cde_rs` wheel with maturin (in a target dir of its own), installs it in a
+//! venv and runs pytest on `cde-py/tests` (Gymnasium's `check_env` on every task, determinism,
+//! scripted solves, masks, the vector env against single envs).
+//!
+//! It skips, saying why, only where `python3` or its `venv` module is missing (Debian:
+//! `apt-get install python3-venv`); any failure of the script fails the test.
+
+use std::path::Path;
+use std::process::Command;
+
+#[test]
+fn python_suite_passes() {
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    match Command::new(&python).args(["-c", "import ensurepip, venv"]).output() {
+        Err(err) => {
+            println!("SKIPPED: the Python suite needs {python} ({err}); install python3 >= 3.10 and python3-venv");
+            return;
+        }
+        Ok(out) if !out.status.success() => {
+            println!(
+                "SKIPPED: {python} has no working venv module ({}); on Debian/Ubuntu: apt-get install python3-venv",
+                String::from_utf8_lossy(&out.stderr).trim()
+            );
+            return;
+        }
+        Ok(_) => {}
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/test-python.sh");
+    let out = Command::new("bash").arg(&script).output().expect("bash runs scripts/test-python.sh");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{} failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+        script.display(),
+        out.status
+    );
+    println!("{stdout}");
+}
