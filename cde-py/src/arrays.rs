@@ -33,7 +33,9 @@ impl ObsArrays {
     /// produce that.
     pub fn pack<'a>(observations: impl IntoIterator<Item = &'a Observation>) -> ObsArrays {
         let mut observations = observations.into_iter().peekable();
-        let first = observations.peek().expect("at least one observation to pack");
+        let first = observations
+            .peek()
+            .expect("at least one observation to pack");
         let (width, height) = (first.rgb.width() as usize, first.rgb.height() as usize);
         let num_concepts = first.masks.len();
         let mut arrays = ObsArrays {
@@ -48,11 +50,17 @@ impl ObsArrays {
         };
         for obs in observations {
             assert!(
-                obs.rgb.width() as usize == width && obs.rgb.height() as usize == height && obs.rgb.channels() == 3,
+                obs.rgb.width() as usize == width
+                    && obs.rgb.height() as usize == height
+                    && obs.rgb.channels() == 3,
                 "envs of one task draw {width}x{height}x3 frames, got {:?}",
                 obs.rgb
             );
-            assert_eq!(obs.masks.len(), num_concepts, "envs of one task have the same concepts");
+            assert_eq!(
+                obs.masks.len(),
+                num_concepts,
+                "envs of one task have the same concepts"
+            );
             arrays.rgb.extend_from_slice(obs.rgb.as_bytes());
             for mask in &obs.masks {
                 mask.write_bytes(&mut arrays.masks);
@@ -109,10 +117,15 @@ mod tests {
     use cde_core::{Image, Mask};
 
     fn observation(tag: u8) -> Observation {
-        let data = (0..4 * 2 * 3).map(|i| tag.wrapping_mul(50).wrapping_add(i as u8)).collect();
+        let data = (0..4 * 2 * 3)
+            .map(|i| tag.wrapping_mul(50).wrapping_add(i as u8))
+            .collect();
         Observation {
             rgb: Image::from_raw(4, 2, 3, data).unwrap(),
-            masks: vec![Mask::from_fn(4, 2, |x, y| x == u32::from(tag) && y == 1), Mask::new(4, 2)],
+            masks: vec![
+                Mask::from_fn(4, 2, |x, y| x == u32::from(tag) && y == 1),
+                Mask::new(4, 2),
+            ],
             ee_pos: [f32::from(tag), 0.5, -1.0],
             success: tag == 1,
         }
@@ -126,9 +139,18 @@ mod tests {
         assert_eq!(arrays.masks_shape(), [2, 2, 2, 4]);
         // rgb[1, y, x, c] is image b's pixel (x, y), channel c.
         let (y, x, c) = (1usize, 2usize, 1usize);
-        assert_eq!(arrays.rgb[((2 + y) * 4 + x) * 3 + c], b.rgb.pixel(x as u32, y as u32)[c]);
+        assert_eq!(
+            arrays.rgb[((2 + y) * 4 + x) * 3 + c],
+            b.rgb.pixel(x as u32, y as u32)[c]
+        );
         // masks[env, concept, y, x]: env e's first mask has only pixel (e, 1) set.
-        let set: Vec<usize> = arrays.masks.iter().enumerate().filter(|(_, v)| **v == 1).map(|(i, _)| i).collect();
+        let set: Vec<usize> = arrays
+            .masks
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v == 1)
+            .map(|(i, _)| i)
+            .collect();
         assert_eq!(set, [4, 2 * 8 + 4 + 1]);
         assert_eq!(arrays.ee_pos, [0.0, 0.5, -1.0, 1.0, 0.5, -1.0]);
         assert_eq!(arrays.success, [false, true]);

@@ -40,7 +40,9 @@ fn apply_image_size(kwargs: &mut Map<String, Value>, size: &Value) -> Result<()>
         .as_u64()
         .filter(|&n| (1..=4096).contains(&n))
         .ok_or_else(|| Error::Kwargs {
-            message: format!("image_size must be an integer in 1..=4096 (pixels per side), got {size}"),
+            message: format!(
+                "image_size must be an integer in 1..=4096 (pixels per side), got {size}"
+            ),
         })?;
     let camera = kwargs
         .entry("camera")
@@ -55,7 +57,9 @@ fn apply_image_size(kwargs: &mut Map<String, Value>, size: &Value) -> Result<()>
             && given.as_u64() != Some(pixels)
         {
             return Err(Error::Kwargs {
-                message: format!("image_size = {pixels} conflicts with camera.{side} = {given}; give one of them"),
+                message: format!(
+                    "image_size = {pixels} conflicts with camera.{side} = {given}; give one of them"
+                ),
             });
         }
         camera.insert(side.into(), Value::from(pixels));
@@ -70,7 +74,10 @@ mod tests {
 
     #[test]
     fn kwargs_set_config_fields_and_none_keeps_defaults() {
-        let cfg = env_config(r#"{"episode_steps": 50, "shaping": "dense", "reward": null, "image_size": 64}"#).unwrap();
+        let cfg = env_config(
+            r#"{"episode_steps": 50, "shaping": "dense", "reward": null, "image_size": 64}"#,
+        )
+        .unwrap();
         assert_eq!(cfg.episode_steps, Some(50));
         assert_eq!(cfg.shaping, Shaping::Dense);
         assert_eq!(cfg.reward, EnvConfig::default().reward);
@@ -82,19 +89,39 @@ mod tests {
     #[test]
     fn nested_camera_fields_merge_with_image_size() {
         let cfg = env_config(r#"{"image_size": 32, "camera": {"fovy_deg": 60.0}}"#).unwrap();
-        assert_eq!((cfg.camera.width, cfg.camera.height, cfg.camera.fovy_deg), (32, 32, 60.0));
+        assert_eq!(
+            (cfg.camera.width, cfg.camera.height, cfg.camera.fovy_deg),
+            (32, 32, 60.0)
+        );
     }
 
     #[test]
     fn bad_kwargs_name_the_field() {
-        let err = env_config(r#"{"episode_length": 10}"#).unwrap_err().to_string();
-        assert!(err.contains("unknown field `episode_length`") && err.contains("episode_steps"), "{err}");
-        let err = env_config(r#"{"shaping": "shaped"}"#).unwrap_err().to_string();
+        let err = env_config(r#"{"episode_length": 10}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("unknown field `episode_length`") && err.contains("episode_steps"),
+            "{err}"
+        );
+        let err = env_config(r#"{"shaping": "shaped"}"#)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("shaped") && err.contains("dense"), "{err}");
         let err = env_config(r#"{"image_size": 0}"#).unwrap_err().to_string();
-        assert!(err.contains("image_size must be an integer in 1..=4096"), "{err}");
-        let err = env_config(r#"{"image_size": 64, "camera": {"width": 84}}"#).unwrap_err().to_string();
+        assert!(
+            err.contains("image_size must be an integer in 1..=4096"),
+            "{err}"
+        );
+        let err = env_config(r#"{"image_size": 64, "camera": {"width": 84}}"#)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("conflicts with camera.width"), "{err}");
-        assert!(env_config("[1]").unwrap_err().to_string().contains("expected an object"));
+        assert!(
+            env_config("[1]")
+                .unwrap_err()
+                .to_string()
+                .contains("expected an object")
+        );
     }
 }

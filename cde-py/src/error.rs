@@ -113,20 +113,52 @@ mod tests {
 
     #[test]
     fn a_nan_action_is_a_value_error_naming_the_index() {
-        let err = Error::from(Action::new(vec![0.0, f32::NAN, 0.0, 0.0]).validate(4).unwrap_err());
+        let err = Error::from(
+            Action::new(vec![0.0, f32::NAN, 0.0, 0.0])
+                .validate(4)
+                .unwrap_err(),
+        );
         assert_eq!(err.kind(), ErrorKind::Value);
-        assert!(err.to_string().contains("action component 1 is NaN"), "{err}");
-        let err = Error::InEnv { index: 3, source: Action::new(vec![f32::NAN; 4]).validate(4).unwrap_err() };
+        assert!(
+            err.to_string().contains("action component 1 is NaN"),
+            "{err}"
+        );
+        let err = Error::InEnv {
+            index: 3,
+            source: Action::new(vec![f32::NAN; 4]).validate(4).unwrap_err(),
+        };
         assert_eq!(err.kind(), ErrorKind::Value);
-        assert!(err.to_string().starts_with("env 3: action component 0 is NaN"), "{err}");
+        assert!(
+            err.to_string()
+                .starts_with("env 3: action component 0 is NaN"),
+            "{err}"
+        );
     }
 
     #[test]
     fn env_errors_keep_their_kind_through_cde_core() {
-        let config = Error::from(cde_envs::Error::Config { field: "episode_steps", message: "must be at least 1".into() });
+        let config = Error::from(cde_envs::Error::Config {
+            field: "episode_steps",
+            message: "must be at least 1".into(),
+        });
         assert_eq!(config.kind(), ErrorKind::Value);
-        assert!(config.to_string().contains("`episode_steps`: must be at least 1"), "{config}");
-        assert_eq!(Error::from(cde_envs::Error::EnvIndex { index: 9, num_envs: 2 }).kind(), ErrorKind::Index);
-        assert_eq!(Error::from(cde_envs::Error::NotReset).kind(), ErrorKind::Runtime);
+        assert!(
+            config
+                .to_string()
+                .contains("`episode_steps`: must be at least 1"),
+            "{config}"
+        );
+        assert_eq!(
+            Error::from(cde_envs::Error::EnvIndex {
+                index: 9,
+                num_envs: 2
+            })
+            .kind(),
+            ErrorKind::Index
+        );
+        assert_eq!(
+            Error::from(cde_envs::Error::NotReset).kind(),
+            ErrorKind::Runtime
+        );
     }
 }

@@ -26,7 +26,9 @@ impl From<Error> for PyErr {
 
 fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panic inside Rust already surfaced as a Python exception; the env itself is still whole.
-    mutex.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 fn f32_bytes(values: &[f32]) -> Vec<u8> {
@@ -55,7 +57,10 @@ fn step_dict<'py>(py: Python<'py>, step: &StepArrays) -> PyResult<Bound<'py, PyD
     Ok(dict)
 }
 
-fn privileged_dict<'py>(py: Python<'py>, state: &cde_envs::PrivilegedState) -> PyResult<Bound<'py, PyDict>> {
+fn privileged_dict<'py>(
+    py: Python<'py>,
+    state: &cde_envs::PrivilegedState,
+) -> PyResult<Bound<'py, PyDict>> {
     let dict = PyDict::new(py);
     dict.set_item("task", state.task)?;
     dict.set_item("step", state.step)?;
@@ -64,7 +69,10 @@ fn privileged_dict<'py>(py: Python<'py>, state: &cde_envs::PrivilegedState) -> P
     dict.set_item("finger_opening_m", state.finger_opening_m.to_vec())?;
     dict.set_item("arm_q_rad", state.arm_q_rad.to_vec())?;
     dict.set_item("object_q", state.object_q)?;
-    dict.set_item("object_position_m", state.object_position_m.to_array().to_vec())?;
+    dict.set_item(
+        "object_position_m",
+        state.object_position_m.to_array().to_vec(),
+    )?;
     dict.set_item("grasp_point_m", state.grasp_point_m.to_array().to_vec())?;
     dict.set_item("success", state.success)?;
     dict.set_item("succeeded", state.succeeded)?;
@@ -85,7 +93,9 @@ impl NativeEnv {
     fn new(py: Python<'_>, task: &str, kwargs_json: &str) -> PyResult<Self> {
         let cfg = env_config(kwargs_json)?;
         let session = py.detach(|| EnvSession::new(task, &cfg))?;
-        Ok(NativeEnv { session: Mutex::new(session) })
+        Ok(NativeEnv {
+            session: Mutex::new(session),
+        })
     }
 
     /// Concept names, one mask each.
@@ -149,7 +159,10 @@ impl NativeEnv {
 
     /// The current state drawn again: `(rgb bytes [H, W, 3], id bytes [H, W] of native-endian
     /// u16)`, or `None` without rendering.
-    fn id_frame<'py>(&self, py: Python<'py>) -> PyResult<Option<(Bound<'py, PyByteArray>, Bound<'py, PyByteArray>)>> {
+    fn id_frame<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<Option<(Bound<'py, PyByteArray>, Bound<'py, PyByteArray>)>> {
         let frame = py.detach(|| lock(&self.session).id_frame())?;
         Ok(frame.map(|(rgb, ids)| {
             let ids: Vec<u8> = ids.iter().flat_map(|id| id.to_ne_bytes()).collect();
@@ -171,7 +184,9 @@ impl NativeVecEnv {
     fn new(py: Python<'_>, task: &str, kwargs_json: &str, num_envs: usize) -> PyResult<Self> {
         let cfg = env_config(kwargs_json)?;
         let session = py.detach(|| VecSession::new(task, &cfg, num_envs))?;
-        Ok(NativeVecEnv { session: Mutex::new(session) })
+        Ok(NativeVecEnv {
+            session: Mutex::new(session),
+        })
     }
 
     /// Number of envs.
@@ -213,7 +228,12 @@ impl NativeVecEnv {
 
     /// Steps every env with its row of `actions` (flat, row-major), except those given a reset
     /// seed, which are reset instead (next-step autoreset).
-    fn step<'py>(&self, py: Python<'py>, actions: Vec<f32>, reset_seeds: Vec<Option<u64>>) -> PyResult<Bound<'py, PyDict>> {
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: Vec<f32>,
+        reset_seeds: Vec<Option<u64>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let step = py.detach(|| lock(&self.session).step(&actions, &reset_seeds))?;
         step_dict(py, &step)
     }
@@ -235,6 +255,12 @@ impl NativeVecEnv {
 fn _native(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<NativeEnv>()?;
     module.add_class::<NativeVecEnv>()?;
-    module.add("TASKS", cde_core::TaskSpec::all().iter().map(|t| t.id).collect::<Vec<_>>())?;
+    module.add(
+        "TASKS",
+        cde_core::TaskSpec::all()
+            .iter()
+            .map(|t| t.id)
+            .collect::<Vec<_>>(),
+    )?;
     Ok(())
 }

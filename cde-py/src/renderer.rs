@@ -19,15 +19,24 @@ static RENDERERS: Mutex<Vec<Arc<Renderer>>> = Mutex::new(Vec::new());
 ///
 /// No graphics adapter, or a size or batch the renderer refuses (batches above 256).
 pub fn shared_renderer(width: u32, height: u32, batch: usize) -> Result<Arc<Renderer>> {
-    let mut renderers = RENDERERS.lock().expect("no thread panics while holding the renderer list");
+    let mut renderers = RENDERERS
+        .lock()
+        .expect("no thread panics while holding the renderer list");
     if let Some(renderer) = renderers
         .iter()
         .find(|r| r.width() == width && r.height() == height && r.max_batch() as usize >= batch)
     {
         return Ok(renderer.clone());
     }
-    let max_batch = u32::try_from(batch).unwrap_or(u32::MAX).max(DEFAULT_MAX_BATCH);
-    let renderer = Arc::new(RendererBuilder::new().size(width, height).max_batch(max_batch).build()?);
+    let max_batch = u32::try_from(batch)
+        .unwrap_or(u32::MAX)
+        .max(DEFAULT_MAX_BATCH);
+    let renderer = Arc::new(
+        RendererBuilder::new()
+            .size(width, height)
+            .max_batch(max_batch)
+            .build()?,
+    );
     renderers.retain(|r| r.width() != width || r.height() != height);
     renderers.push(renderer.clone());
     Ok(renderer)

@@ -4,7 +4,9 @@
 use std::sync::Arc;
 
 use cde_core::{Action, Env, Observation, Step, StepInfo, VecEnv};
-use cde_envs::{BatchEnv, EnvConfig, PrivilegedState, ScriptedPolicy, TaskEnv, make_env, make_vec_env};
+use cde_envs::{
+    BatchEnv, EnvConfig, PrivilegedState, ScriptedPolicy, TaskEnv, make_env, make_vec_env,
+};
 use cde_render::Renderer;
 
 use crate::arrays::{ObsArrays, StepArrays};
@@ -13,7 +15,11 @@ use crate::renderer::shared_renderer;
 
 fn renderer_for(cfg: &EnvConfig, batch: usize) -> Result<Option<Arc<Renderer>>> {
     if cfg.render {
-        Ok(Some(shared_renderer(cfg.camera.width, cfg.camera.height, batch)?))
+        Ok(Some(shared_renderer(
+            cfg.camera.width,
+            cfg.camera.height,
+            batch,
+        )?))
     } else {
         Ok(None)
     }
@@ -38,7 +44,12 @@ impl EnvSession {
         let renderer = renderer_for(cfg, 1)?;
         let env = make_env(task_id, cfg, renderer.clone())?;
         let policy = env.scripted_policy();
-        Ok(EnvSession { env, policy, renderer, image_size: (cfg.camera.height, cfg.camera.width) })
+        Ok(EnvSession {
+            env,
+            policy,
+            renderer,
+            image_size: (cfg.camera.height, cfg.camera.width),
+        })
     }
 
     /// Frame `(height, width)` in pixels.
@@ -142,7 +153,9 @@ impl VecSession {
     /// A seed list of the wrong length, or an env left out that was never reset.
     pub fn reset(&mut self, seeds: &[Option<u64>]) -> Result<ObsArrays> {
         self.check_seeds(seeds)?;
-        if let Some(index) = (0..seeds.len()).find(|&i| seeds[i].is_none() && self.last[i].is_none()) {
+        if let Some(index) =
+            (0..seeds.len()).find(|&i| seeds[i].is_none() && self.last[i].is_none())
+        {
             return Err(Error::NeverReset { index });
         }
         if let Some(all) = seeds.iter().copied().collect::<Option<Vec<u64>>>() {
@@ -172,7 +185,11 @@ impl VecSession {
     pub fn step(&mut self, actions: &[f32], reset_seeds: &[Option<u64>]) -> Result<StepArrays> {
         let (num_envs, action_dim) = (self.env.num_envs(), self.env.action_dim());
         if actions.len() != num_envs * action_dim {
-            return Err(Error::ActionBatch { num_envs, action_dim, got: actions.len() });
+            return Err(Error::ActionBatch {
+                num_envs,
+                action_dim,
+                got: actions.len(),
+            });
         }
         self.check_seeds(reset_seeds)?;
         if reset_seeds.iter().all(Option::is_some) {
@@ -239,12 +256,19 @@ impl VecSession {
     }
 
     fn current(&self) -> ObsArrays {
-        ObsArrays::pack(self.last.iter().map(|o| o.as_ref().expect("every env was reset")))
+        ObsArrays::pack(
+            self.last
+                .iter()
+                .map(|o| o.as_ref().expect("every env was reset")),
+        )
     }
 
     fn check_seeds(&self, seeds: &[Option<u64>]) -> Result<()> {
         if seeds.len() != self.env.num_envs() {
-            return Err(Error::SeedCount { num_envs: self.env.num_envs(), got: seeds.len() });
+            return Err(Error::SeedCount {
+                num_envs: self.env.num_envs(),
+                got: seeds.len(),
+            });
         }
         Ok(())
     }

@@ -12,9 +12,14 @@ use std::process::Command;
 #[test]
 fn python_suite_passes() {
     let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
-    match Command::new(&python).args(["-c", "import ensurepip, venv"]).output() {
+    match Command::new(&python)
+        .args(["-c", "import ensurepip, venv"])
+        .output()
+    {
         Err(err) => {
-            println!("SKIPPED: the Python suite needs {python} ({err}); install python3 >= 3.10 and python3-venv");
+            println!(
+                "SKIPPED: the Python suite needs {python} ({err}); install python3 >= 3.10 and python3-venv"
+            );
             return;
         }
         Ok(out) if !out.status.success() => {
@@ -27,7 +32,10 @@ fn python_suite_passes() {
         Ok(_) => {}
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/test-python.sh");
-    let out = Command::new("bash").arg(&script).output().expect("bash runs scripts/test-python.sh");
+    let out = Command::new("bash")
+        .arg(&script)
+        .output()
+        .expect("bash runs scripts/test-python.sh");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(

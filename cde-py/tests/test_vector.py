@@ -89,3 +89,23 @@ def test_render_gives_every_env_frame():
     assert len(frames) == 2
     for frame, image in zip(frames, obs):
         np.testing.assert_array_equal(frame, image)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_envs_ending_at_different_steps_autoreset_alone(mode):
+    # Scripted solves with terminate_on_success end each env at its own step (joint noise), so
+    # some envs reset while the others step on.
+    kwargs = dict(task="switch", terminate_on_success=True, episode_steps=150)
+    ours = CdeVectorEnv(3, autoreset_mode=mode, **kwargs)
+    reference = SyncVectorEnv([lambda: CdeEnv(**kwargs)] * 3, autoreset_mode=mode)
+    assert_same(ours.reset(seed=0), reference.reset(seed=0))
+    end_steps = set()
+    for t in range(150):
+        actions = ours.scripted_actions()
+        result = ours.step(actions)
+        assert_same(result, reference.step(actions), f"step {t}")
+        ended = np.flatnonzero(result[2] | result[3])
+        end_steps.update((t, int(i)) for i in ended)
+        if len({t for t, _ in end_steps}) >= 2 and t > max(t for t, _ in end_steps) + 2:
+            break
+    assert len({t for t, _ in end_steps}) >= 2, f"envs ended at {sorted(end_steps)}: not at different steps"
