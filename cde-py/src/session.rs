@@ -218,18 +218,15 @@ impl VecSession {
         }
         let mut steps = self.env.step(&batch)?;
         for (i, seed) in reset_seeds.iter().enumerate() {
-            match *seed {
-                Some(seed) => {
-                    let obs = self.reset_one(i, seed)?;
-                    steps[i] = Step {
-                        obs,
-                        reward: 0.0,
-                        terminated: false,
-                        truncated: false,
-                        info: StepInfo::default(),
-                    };
-                }
-                None => {}
+            if let Some(seed) = *seed {
+                let obs = self.reset_one(i, seed)?;
+                steps[i] = Step {
+                    obs,
+                    reward: 0.0,
+                    terminated: false,
+                    truncated: false,
+                    info: StepInfo::default(),
+                };
             }
         }
         let arrays = StepArrays::pack(&steps);
@@ -271,5 +268,94 @@ impl VecSession {
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn actions(step: usize, num_envs: usize) -> Vec<f32> {
+        (0..num_envs * 4)
+            .map(|i| ((step * 7 + i * 3) % 11) as f32 / 5.0 - 1.0)
+            .collect()
+    }
+
+    fn task_env(cfg: &EnvConfig) -> TaskEnv {
+        make_env("switch", cfg, renderer_for(cfg, 1).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn a_session_gives_what_its_task_env_gives() {
+        let cfg = EnvConfig::default();
+        let mut session = EnvSession::new("switch", &cfg).unwrap();
+        let mut env = task_env(&cfg);
+        assert_eq!(
+            session.reset(3).unwrap(),
+            ObsArrays::pack([&env.reset(3).unwrap()])
+        );
+        for t in 0..4 {
+            let action = actions(t, 1);
+            let step = env.step(&Action::new(action.clone())).unwrap();
+            assert_eq!(session.step(&action).unwrap(), StepArrays::pack(&[step]));
+        }
+        let (rgb, ids) = session.id_frame().unwrap().expect("a rendering env");
+        assert_eq!(ids.len(), 84 * 84);
+        assert_eq!(rgb.len(), 84 * 84 * 3);
+    }
+
+    #[test]
+    fn autoreset_resets_only_the_envs_given_a_seed() {
+        let cfg = EnvConfig {
+            episode_steps: Some(2),
+            ..EnvConfig::default()
+        };
+        let mut session = VecSession::new("switch", &cfg, 2).unwrap();
+        let mut singles = [task_env(&cfg), task_env(&cfg)];
+        let first = session.reset(&[Some(5), Some(6)]).unwrap();
+        let expected: Vec<_> = singles
+            .iter_mut()
+            .zip([5, 6])
+            .map(|(e, s)| e.reset(s).unwrap())
+            .collect();
+        assert_eq!(first, ObsArrays::pack(&expected));
+        // Env 0 is reset (its NaN action is never used), env 1 steps on.
+        let mut batch = actions(0, 2);
+        batch[2] = f32::NAN;
+        let step = session.step(&batch, &[Some(8), None]).unwrap();
+        let reset = singles[0].reset(8).unwrap();
+        let stepped = singles[1].step(&Action::new(batch[4..].to_vec())).unwrap();
+        let expected = StepArrays {
+            obs: ObsArrays::pack([&reset, &stepped.obs]),
+            reward: vec![0.0, stepped.reward],
+            terminated: vec![false, stepped.terminated],
+            truncated: vec![false, stepped.truncated],
+            physics_blowup: vec![false, stepped.info.physics_blowup],
+        };
+        assert_eq!(step, expected);
+        // A NaN for an env that is stepped names the env.
+        let err = session.step(&batch, &[None, None]).unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("env 0: action component 2 is NaN"),
+            "{err}"
+        );
+        assert_eq!(err.kind(), crate::ErrorKind::Value);
+        // A partial reset returns the others' current observations.
+        let partial = session.reset(&[None, Some(9)]).unwrap();
+        let expected = [reset, singles[1].reset(9).unwrap()];
+        assert_eq!(partial, ObsArrays::pack(&expected));
+    }
+
+    #[test]
+    fn a_first_reset_needs_every_seed() {
+        let mut session = VecSession::new("lift", &EnvConfig::default(), 2).unwrap();
+        let err = session.reset(&[Some(1), None]).unwrap_err();
+        assert!(matches!(err, Error::NeverReset { index: 1 }), "{err}");
+        let err = session.step(&[0.0; 7], &[None, None]).unwrap_err();
+        assert!(
+            err.to_string().contains("got 7 components for 2 envs of 4"),
+            "{err}"
+        );
     }
 }
