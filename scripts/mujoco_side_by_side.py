@@ -17,7 +17,15 @@ Usage (from the workspace root; the Python stack is the peers' one, ../shared/pe
 
 Writes `docs/img/mujoco_vs_cde_{task}.png` (per frame, MuJoCo above, CDE-rs below, the concept
 mask tinted green; a third row shows both masks: yellow = both, red = MuJoCo only, blue = ours
-only), `docs/mujoco_check.csv` (one row per frame) and `docs/mujoco_check.md` (the tables).
+only; a fourth row the same with MuJoCo's near clip plane moved to ours), `docs/mujoco_check.csv`
+(one row per frame) and the tables in `docs/mujoco_check.md` (between its generated-block markers;
+the prose around them is kept).
+
+Columns: `iou` compares MuJoCo as the reference renders it (near plane `vis.map.znear *
+stat.extent`: 6.7 cm in the kitchen, 1.1 cm in Lift) with ours (near 1 cm); `iou_near` renders
+MuJoCo with our near plane; `iou_near_unoccluded` counts only pixels where neither render shows
+the robot (the hand and fingers are meshes in MuJoCo, primitives in cde-envs). Frames where the
+concept mask has fewer than 20 px in both renders are left blank.
 
 The kitchen XML has no wrist camera. The script mounts PSL's / robosuite's `eye_in_hand` on the
 kitchen arm by editing the loaded model spec (mujoco.MjSpec): a body `right_hand` on
@@ -200,14 +208,32 @@ class Lift:
 # ---------------------------------------------------------------- rendering and comparison
 
 
-def render(model, data, camera):
+def scene_option(robosuite_groups):
+    """What the reference cameras draw: no sites (robosuite hides its gripper sites; the kitchen's
+    are in group 3), and for robosuite only the visual geoms (its offscreen context sets
+    geomgroup[0] = 0, geomgroup[1] = 1; the kitchen draws its groups 0-2, visual meshes)."""
+    opt = mujoco.MjvOption()
+    opt.sitegroup[:] = 0
+    if robosuite_groups:
+        opt.geomgroup[:] = 0
+        opt.geomgroup[1] = 1
+    return opt
+
+
+def render(model, data, camera, opt, near_m=None):
+    """RGB and per-pixel geom id (-1: none). `near_m` overrides the model's near clip plane
+    (MuJoCo's is `vis.map.znear * stat.extent`)."""
+    znear = model.vis.map.znear
+    if near_m is not None:
+        model.vis.map.znear = near_m / model.stat.extent
     r = mujoco.Renderer(model, SIZE, SIZE)
-    r.update_scene(data, camera=camera)
+    r.update_scene(data, camera=camera, scene_option=opt)
     rgb = r.render().copy()
     r.enable_segmentation_rendering()
-    r.update_scene(data, camera=camera)
+    r.update_scene(data, camera=camera, scene_option=opt)
     seg = r.render().copy()
     r.close()
+    model.vis.map.znear = znear
     geom = np.where(seg[:, :, 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[:, :, 0], -1)
     return rgb, geom
 
@@ -272,21 +298,27 @@ def run_task(task, export_dir, img_dir, models):
         lift = models["lift"]
         model, data, camera = lift.model, lift.data, "robot0_eye_in_hand"
         concept_geoms, robot_geoms = lift.cube_geoms, lift.robot_geoms
+        opt = scene_option(robosuite_groups=True)
     else:
         if "kitchen" not in models:
             models["kitchen"] = kitchen_model()
         model, data, init_qpos = models["kitchen"]
         camera = "eye_in_hand"
         concept_geoms, robot_geoms = kitchen_concept_geoms(model, task), kitchen_robot_geoms(model)
-    rows, top, bottom, masks, labels = [], [], [], [], []
+        opt = scene_option(robosuite_groups=False)
+    rows, top, bottom, masks, masks_near, labels = [], [], [], [], [], []
     for fr in meta["frames"]:
         if task == "lift":
             lift.set_state(fr)
         else:
             set_kitchen_state(model, data, init_qpos, fr, task)
-        rgb, geom = render(model, data, camera)
+        rgb, geom = render(model, data, camera, opt)
         mj_mask = np.isin(geom, list(concept_geoms))
         mj_robot = np.isin(geom, list(robot_geoms))
+        # The same with MuJoCo's near clip plane moved to ours: isolates geometry from clipping.
+        _, geom_near = render(model, data, camera, opt, near_m=fr["camera"]["near_m"])
+        mj_mask_near = np.isin(geom_near, list(concept_geoms))
+        mj_robot_near = np.isin(geom_near, list(robot_geoms))
         ours_rgb = np.array(Image.open(os.path.join(export_dir, task, fr["rgb_png"])).convert("RGB"))
         ours_ids = np.array(Image.open(os.path.join(export_dir, task, fr["ids_png"])))
         ours_mask = np.isin(ours_ids, list(ours_concept))
@@ -295,10 +327,21 @@ def run_task(task, export_dir, img_dir, models):
         cam = fr["camera"]
         n_mj, n_ours = int(mj_mask.sum()), int(ours_mask.sum())
         counted = max(n_mj, n_ours) >= MIN_PIXELS
+        counted_near = max(int(mj_mask_near.sum()), n_ours) >= MIN_PIXELS
+        # Pixels where neither render shows the robot: the object's own geometry, without the
+        # hand's occlusion (our fingers and hand are collision primitives, MuJoCo's are meshes).
+        free = ~(mj_robot_near | ours_robot)
+        counted_free = max(int((mj_mask_near & free).sum()), int((ours_mask & free).sum())) >= MIN_PIXELS
         row = dict(
             task=task, frame=fr["index"], step=fr["step"], object_q=round(fr["object_q"], 4),
             mj_px=n_mj, cde_px=n_ours, iou=round(iou(mj_mask, ours_mask), 3) if counted else "",
+            mj_near_px=int(mj_mask_near.sum()),
+            iou_near=round(iou(mj_mask_near, ours_mask), 3) if counted_near else "",
+            iou_near_unoccluded=(round(iou(mj_mask_near & free, ours_mask & free), 3)
+                                 if counted_free else ""),
             robot_iou=round(iou(mj_robot, ours_robot), 3),
+            robot_iou_near=round(iou(mj_robot_near, ours_robot), 3),
+            mj_near_m=round(float(model.vis.map.znear * model.stat.extent), 4),
             cam_mj=" ".join(f"{v:.4f}" for v in pos),
             cam_cde=" ".join(f"{v:.4f}" for v in cam["position_m"]),
             cam_dist_mm=round(float(np.linalg.norm(pos - np.array(cam["position_m"]))) * 1000, 2),
@@ -309,17 +352,24 @@ def run_task(task, export_dir, img_dir, models):
         top.append(tint(rgb, mj_mask))
         bottom.append(tint(ours_rgb, ours_mask))
         masks.append(overlap_image(mj_mask, ours_mask))
+        masks_near.append(overlap_image(mj_mask_near, ours_mask))
         labels.append(f"t={fr['step']} IoU {row['iou'] if counted else '-'}")
         print(json.dumps(row), flush=True)
     os.makedirs(img_dir, exist_ok=True)
-    filmstrip([top, bottom, masks], os.path.join(img_dir, f"mujoco_vs_cde_{task}.png"), labels=labels)
+    filmstrip([top, bottom, masks, masks_near], os.path.join(img_dir, f"mujoco_vs_cde_{task}.png"), labels=labels)
     return meta, rows
 
 
 def summarise(results):
     lines = []
+
+    def stats(values):
+        return (round(float(np.mean(values)), 3), round(float(np.min(values)), 3)) if values else ("", "")
+
     for task, (meta, rows) in results.items():
         ious = [r["iou"] for r in rows if r["iou"] != ""]
+        near = stats([r["iou_near"] for r in rows if r["iou_near"] != ""])
+        free = stats([r["iou_near_unoccluded"] for r in rows if r["iou_near_unoccluded"] != ""])
         dists = [r["cam_dist_mm"] for r in rows]
         axes = [r["axis_deg"] for r in rows]
         lines.append(dict(
@@ -327,9 +377,17 @@ def summarise(results):
             mean_iou=round(float(np.mean(ious)), 3) if ious else "",
             min_iou=round(float(np.min(ious)), 3) if ious else "",
             meets_goal=("yes" if ious and min(ious) >= IOU_GOAL else "no") if ious else "n/a",
+            mean_iou_near=near[0], min_iou_near=near[1],
+            meets_goal_near="yes" if near[1] != "" and near[1] >= IOU_GOAL else "no",
+            mean_iou_near_unoccluded=free[0], min_iou_near_unoccluded=free[1],
             cam_dist_mm_max=round(max(dists), 2), axis_deg_max=round(max(axes), 3),
             robot_iou_mean=round(float(np.mean([r["robot_iou"] for r in rows])), 3)))
     return lines
+
+
+FRAME_COLUMNS = ["task", "frame", "step", "object_q", "mj_px", "cde_px", "iou", "mj_near_px", "iou_near",
+                 "iou_near_unoccluded", "robot_iou", "robot_iou_near", "cam_dist_mm", "axis_deg",
+                 "right_deg"]
 
 
 def table(rows, keys):
@@ -354,7 +412,8 @@ def main():
         w.writerows(all_rows)
     summary = summarise(results)
     tables = ("### Summary\n\n" + table(summary, list(summary[0].keys()))
-              + "\n\n### Per frame\n\n" + table(all_rows, list(all_rows[0].keys())) + "\n")
+              + "\n\n### Per frame\n\n(camera positions in world frame: `docs/mujoco_check.csv`)\n\n"
+              + table(all_rows, FRAME_COLUMNS) + "\n")
     write_tables(os.path.join(a.out, "mujoco_check.md"), tables)
     print(json.dumps(summary))
 
