@@ -38,6 +38,10 @@ struct Args {
     /// Episode seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Near clip plane of the wrist camera (m); the config's default when left out. MuJoCo's
+    /// FrankaKitchen-v1 clips at 0.0667 (`vis.map.znear * stat.extent`), see docs/mujoco_check.md.
+    #[arg(long)]
+    near_m: Option<f32>,
 }
 
 /// The privileged state and scene of one step of the solve.
@@ -92,7 +96,11 @@ fn write_ids(path: &Path, frame: &cde_render::Frame) -> cde_core::Result<()> {
 }
 
 fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()> {
-    let mut env = make_env(task, &EnvConfig::default(), Some(renderer.clone()))?;
+    let mut cfg = EnvConfig::default();
+    if let Some(near_m) = args.near_m {
+        cfg.camera.near_m = near_m;
+    }
+    let mut env = make_env(task, &cfg, Some(renderer.clone()))?;
     let mut policy = scripted_policy(task)?;
     env.reset(args.seed)?;
     let scene = |env: &cde_envs::TaskEnv| env.scene().expect("the env was built with a renderer");
@@ -143,8 +151,7 @@ fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()
         "frames": frames,
     });
     let path = dir.join("frames.json");
-    let text = serde_json::to_string_pretty(&doc)
-        .map_err(|e| cde_core::Error::Env(Box::new(e)))?;
+    let text = serde_json::to_string_pretty(&doc).map_err(|e| cde_core::Error::Env(Box::new(e)))?;
     std::fs::write(&path, text).map_err(|e| cde_core::Error::io(&path, e))?;
     println!(
         "{task}: {last} steps, first success {first_success:?}, frames {picks:?} -> {}",
