@@ -220,7 +220,8 @@ mod tests {
         .unwrap();
         assert_eq!((calls, timing.iters), (5, 3));
         assert!(timing.wall >= Duration::from_millis(15) && timing.ms_per_iter() >= 5.0);
-        assert!(timing.cpu < timing.wall, "sleeping is not CPU time");
+        // (The process CPU clock counts every thread, the other tests' too, so it is not compared
+        // with the wall clock here; lib.rs tests the clock alone.)
         assert!(time::<&str>(0, 1, || Err("broken")).is_err());
     }
 
