@@ -404,6 +404,7 @@ impl Workspace {
             episode_intrinsic += f64::from(intrinsic);
             episode_success |= step.info.success;
             measures.observe(self.env.measures(), &clean);
+            measures.observe_action(&action);
             self.state.global_step += 1;
             steps_since += 1;
             let frame = self.global_frame() as f64;
@@ -656,6 +657,10 @@ pub fn run_episode(
 /// [`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`] pixels), the minimum and mean distance from the
 /// tool point to the object's grasp point, and the task joint's best progress toward its success
 /// threshold in [0, 1] (`cde_envs::ExplorationMeasures`). The steps after the reset count.
+///
+/// Of the actions taken it keeps the mean absolute component and the fraction of components at
+/// the bound (|a| >= [`SATURATED_ACTION`]): a policy pinned against a side of the workspace box
+/// shows as a fraction near 1 (`episode_action_saturated_fraction`, `episode_mean_abs_action`).
 #[derive(Debug, Default)]
 struct EpisodeMeasures {
     steps: u64,
@@ -663,7 +668,14 @@ struct EpisodeMeasures {
     min_distance_m: f64,
     sum_distance_m: f64,
     best_progress: f64,
+    action_components: u64,
+    saturated_components: u64,
+    sum_abs_action: f64,
 }
+
+/// An action component at least this far from 0 counts as saturated (the actor's tanh and the
+/// exploration noise's clip bound it at 1).
+const SATURATED_ACTION: f32 = 0.99;
 
 impl EpisodeMeasures {
     fn new() -> EpisodeMeasures {
@@ -680,13 +692,23 @@ impl EpisodeMeasures {
         self.best_progress = self.best_progress.max(f64::from(measures.progress));
     }
 
+    /// One action the agent took (before the env clips it).
+    fn observe_action(&mut self, action: &[f32]) {
+        self.action_components += action.len() as u64;
+        self.saturated_components += action.iter().filter(|a| a.abs() >= SATURATED_ACTION).count() as u64;
+        self.sum_abs_action += action.iter().map(|a| f64::from(a.abs())).sum::<f64>();
+    }
+
     fn columns(&self) -> Vec<(String, f64)> {
         let steps = self.steps.max(1) as f64;
+        let components = self.action_components.max(1) as f64;
         vec![
             ("episode_visible_fraction".to_owned(), self.visible as f64 / steps),
             ("episode_min_distance_m".to_owned(), self.min_distance_m),
             ("episode_mean_distance_m".to_owned(), self.sum_distance_m / steps),
             ("episode_best_progress".to_owned(), self.best_progress),
+            ("episode_action_saturated_fraction".to_owned(), self.saturated_components as f64 / components),
+            ("episode_mean_abs_action".to_owned(), self.sum_abs_action / components),
         ]
     }
 }
@@ -885,6 +907,18 @@ pub fn eval(checkpoint: &Path, episodes: u32, seed: u64, out: Option<&Path>) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The action columns: the fraction of components at the bound and the mean |a|.
+    #[test]
+    fn episode_measures_count_saturated_action_components() {
+        let mut measures = EpisodeMeasures::new();
+        measures.observe_action(&[1.0, -1.0, 0.5, 0.0]);
+        measures.observe_action(&[0.995, 0.2, -0.2, -0.9]);
+        let columns: std::collections::HashMap<String, f64> = measures.columns().into_iter().collect();
+        assert_eq!(columns["episode_action_saturated_fraction"], 3.0 / 8.0);
+        let mean = (1.0 + 1.0 + 0.5 + 0.995 + 0.2 + 0.2 + 0.9) / 8.0;
+        assert!((columns["episode_mean_abs_action"] - mean).abs() < 1e-6);
+    }
 
     fn saved(global_step: u64, global_episode: u64) -> LoopState {
         LoopState { global_step, global_episode, total_time_s: 12.5, last_eval_success: Some(0.5) }

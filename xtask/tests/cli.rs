@@ -267,6 +267,8 @@ fn a_wall_clock_budget_stops_between_episodes_and_resume_finishes_the_run() {
         "episode_min_distance_m",
         "episode_mean_distance_m",
         "episode_best_progress",
+        "episode_action_saturated_fraction",
+        "episode_mean_abs_action",
     ] {
         assert!(read_column(&run_dir.join("train.csv"), column).iter().all(|v| v.is_finite() && *v >= 0.0), "{column}");
     }
