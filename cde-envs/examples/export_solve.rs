@@ -161,6 +161,7 @@ fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()
 }
 
 fn main() -> cde_core::Result<()> {
+    cde_render::set_runtime_dir_if_unset();
     let args = Args::parse();
     let tasks: Vec<&str> = if args.task == "all" {
         TaskSpec::ids()

@@ -145,9 +145,15 @@ pub fn run(args: &BenchArgs) -> Result<Vec<Value>> {
         if args.cases.contains(&Case::Encoder) {
             for &batch in &args.batch {
                 let case = EncoderCase::new(&device, batch);
-                let timing = cases::time::<anyhow::Error>(args.warmup, args.iters, || Ok::<_, anyhow::Error>(std::hint::black_box(case.forward()).into()).map(|_: f64| ()))?;
+                let timing = cases::time::<anyhow::Error>(args.warmup, args.iters, || {
+                    std::hint::black_box(case.forward());
+                    Ok(())
+                })?;
                 print(json!({"case": "encoder_forward", "batch": batch}), timing, &mut results);
-                let timing = cases::time::<anyhow::Error>(args.warmup, args.iters, || Ok::<_, anyhow::Error>(std::hint::black_box(case.forward_backward()).into()).map(|_: f64| ()))?;
+                let timing = cases::time::<anyhow::Error>(args.warmup, args.iters, || {
+                    std::hint::black_box(case.forward_backward());
+                    Ok(())
+                })?;
                 print(json!({"case": "encoder_forward_backward", "batch": batch}), timing, &mut results);
             }
         }
