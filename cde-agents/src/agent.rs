@@ -151,7 +151,7 @@ impl Agent {
     }
 
     /// [`Agent::new`] plus exploration methods defined outside this crate, run after the
-    /// method's own ones (see `examples/rnd.rs`).
+    /// method's own ones (see `xtask/examples/train_rnd.rs`).
     ///
     /// # Errors
     /// An invalid config, or two exploration methods with the same name.

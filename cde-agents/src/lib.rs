@@ -11,7 +11,7 @@
 //! decoder and L = α·L_critic + β·L_recons, and the intrinsic rewards. Those rewards all go through
 //! one extension point, the [`Exploration`] trait: CDE's reconstruction reward
 //! ([`ReconstructionReward`]), [`Drnd`] and the pixel-count [`PixelReward`] are implemented with
-//! it, and `examples/rnd.rs` adds plain RND from outside the crate. Checkpoints ([`Agent::save`],
+//! it, and `xtask/examples/train_rnd.rs` adds plain RND from outside the crates and trains it. Checkpoints ([`Agent::save`],
 //! [`Agent::load`]) hold networks, optimizer states, counters and random streams; the weights are a
 //! safetensors file that `safetensors.torch.load_file` opens (`checkpoint.rs` names them).
 //!

@@ -19,6 +19,12 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
+    /// Names of the exploration methods a program of its own added to the agent through
+    /// [`crate::Trainer::method`], after the ones `agent.method` builds (empty for `xtask train`).
+    /// Written by the trainer, checked on resume; plots and reports label the run
+    /// `METHOD+NAME` ([`TrainConfig::method_label`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub user_methods: Vec<String>,
     /// The loop: task, seed, device, step counts, evaluation, replay, masks.
     pub run: RunConfig,
     /// The learner.
@@ -41,6 +47,7 @@ impl TrainConfig {
     /// The preset's config for CDE on Microwave with ground-truth masks.
     pub fn preset(preset: Preset) -> TrainConfig {
         let mut config = TrainConfig {
+            user_methods: Vec::new(),
             run: RunConfig::new("microwave"),
             agent: AgentConfig::for_method(Method::Cde),
             env: EnvConfig::default(),
@@ -133,6 +140,12 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The method as plots, reports and run directory names show it: `agent.method`, then each of
+    /// [`TrainConfig::user_methods`] after a `+` (`rgb+rnd`).
+    pub fn method_label(&self) -> String {
+        method_label(&self.agent.method.to_string(), &self.user_methods)
+    }
+
     /// The resolved config as TOML (every field written out).
     pub fn to_toml(&self) -> Result<String> {
         toml::to_string(self).context("serializing the config")
@@ -140,6 +153,12 @@ impl TrainConfig {
 }
 
 /// Deep-merges `overlay` into `base`: tables merge key by key, anything else is replaced.
+/// `METHOD+USER+...`: the label of a run of `method` with user methods added (see
+/// [`TrainConfig::method_label`]); shared with the plots, which read config.toml as a table.
+pub fn method_label(method: &str, user_methods: &[String]) -> String {
+    std::iter::once(method).chain(user_methods.iter().map(String::as_str)).collect::<Vec<_>>().join("+")
+}
+
 fn merge(base: &mut toml::Table, overlay: toml::Table) {
     for (key, value) in overlay {
         match (base.get_mut(&key), value) {

@@ -206,7 +206,7 @@ fn train(args: &DeviceCheckArgs, out: &Path, budget_s: f64) -> Result<Value> {
         std::fs::remove_dir_all(&args.run_dir).with_context(|| format!("clearing {}", args.run_dir.display()))?;
     }
     let started = Instant::now();
-    let summary = crate::train::train(config, &args.run_dir, false)?;
+    let summary = crate::Trainer::new(config, &args.run_dir).run()?;
     let wall_s = started.elapsed().as_secs_f64();
     for file in ["train.csv", "eval.csv"] {
         let from = args.run_dir.join(file);

@@ -16,7 +16,7 @@ use crate::csvlog;
 pub struct RunKey {
     /// Task id.
     pub task: String,
-    /// Agent variant.
+    /// Agent variant, with the user methods a program added (`rgb+rnd`).
     pub method: String,
     /// Mask source spec.
     pub masks: String,
@@ -39,7 +39,14 @@ impl RunKey {
                 .with_context(|| format!("{} has no `{section}.{key}`", path.display()))
         };
         let dense = get("env", "shaping").is_ok_and(|s| s == "dense");
-        Ok(RunKey { task: get("run", "task")?, method: get("agent", "method")?, masks: get("run", "mask_source")?, dense })
+        // A run of a user's method (`xtask::Trainer::method`) is labelled `METHOD+NAME`.
+        let user_methods: Vec<String> = config
+            .get("user_methods")
+            .and_then(|v| v.as_array())
+            .map(|names| names.iter().filter_map(|n| n.as_str().map(str::to_owned)).collect())
+            .unwrap_or_default();
+        let method = crate::config::method_label(&get("agent", "method")?, &user_methods);
+        Ok(RunKey { task: get("run", "task")?, method, masks: get("run", "mask_source")?, dense })
     }
 
     /// `method (masks)`, the legend label; `method (masks, dense reward)` for a dense run.

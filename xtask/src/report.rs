@@ -28,8 +28,11 @@ pub fn collect(lines: &[ManifestLine]) -> Result<(Results, Vec<String>)> {
         } else {
             None
         };
+        // A run's own config.toml names the method as plots do (`rgb+rnd` for a user method).
+        let method = crate::config::TrainConfig::load(&line.run_dir.join("config.toml"))
+            .map_or_else(|_| line.method.clone(), |config| config.method_label());
         match last {
-            Some(rate) => results.entry((line.masks.clone(), line.method.clone(), line.task.clone())).or_default().push(rate),
+            Some(rate) => results.entry((line.masks.clone(), method, line.task.clone())).or_default().push(rate),
             None => missing.push(line.run_dir.display().to_string()),
         }
     }

@@ -109,8 +109,9 @@ fn put_float(out: &mut Vec<u8>, field: u32, value: f32) {
     out.extend_from_slice(&value.to_le_bytes());
 }
 
-/// Reads back the `(tag, step, value)` scalars of an event file, checking every checksum; used by
-/// the tests and by `xtask plot` as a fallback when a run has no CSV.
+/// Reads back the `(tag, step, value)` scalars of an event file, checking every checksum (the
+/// tests' check that TensorBoard can read what the loop writes).
+#[cfg(test)]
 pub fn read_scalars(path: &Path) -> Result<Vec<(String, u64, f32)>> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let mut scalars = Vec::new();
@@ -134,6 +135,7 @@ pub fn read_scalars(path: &Path) -> Result<Vec<(String, u64, f32)>> {
 }
 
 /// Minimal protobuf reader: `(field, wire type, varint or slice)` triples.
+#[cfg(test)]
 fn fields(mut bytes: &[u8]) -> Result<Vec<(u32, u64, &[u8])>> {
     fn varint(bytes: &mut &[u8]) -> Result<u64> {
         let mut value = 0u64;
@@ -171,6 +173,7 @@ fn fields(mut bytes: &[u8]) -> Result<Vec<(u32, u64, &[u8])>> {
     Ok(out)
 }
 
+#[cfg(test)]
 fn decode_event(payload: &[u8]) -> Result<Vec<(String, u64, f32)>> {
     let event = fields(payload)?;
     let step = event.iter().find(|f| f.0 == 2).map_or(0, |f| f.1);

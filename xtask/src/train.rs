@@ -26,7 +26,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use cde_agents::{Agent, GateSource, burn_device};
+use cde_agents::burn::tensor::Device;
+use cde_agents::{Agent, AgentConfig, Exploration, GateSource, burn_device};
 use cde_core::{
     Action, Env, FrameRecord, FrameStack, Image, Mask, MaskSource, MaskSpec, Observation, ReplayBuffer, TaskSpec,
     step_repeated,
@@ -227,7 +228,7 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Workspace> {
+    fn new(config: TrainConfig, run_dir: &Path, resume: bool, methods: &[UserMethod]) -> Result<Workspace> {
         let task = TaskSpec::get(&config.run.task)?;
         let renderer = renderer(config.run.image_size)?;
         let env = cde_envs::make_env(task.id, &config.env, Some(renderer.clone()))?;
@@ -248,11 +249,17 @@ impl Workspace {
                     &std::fs::read(checkpoint.join("state.json")).with_context(|| format!("reading {}/state.json", checkpoint.display()))?,
                 )
                 .with_context(|| format!("{}/state.json is corrupt", checkpoint.display()))?;
-                let agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
+                // Fresh instances of the user's methods; their state comes from the checkpoint.
+                let extra = build_methods(methods, &config, &device)?;
+                let agent = Agent::load_with_explorations(checkpoint.join("agent"), &device, extra)
+                    .with_context(|| format!("loading {}", checkpoint.display()))?;
                 (agent, state)
             }
             // No checkpoint yet: the agent of step 0 is the one its seed builds.
-            None => (Agent::new(config.agent.clone(), &device, config.run.seed)?, LoopState::default()),
+            None => {
+                let extra = build_methods(methods, &config, &device)?;
+                (Agent::with_explorations(config.agent.clone(), &device, config.run.seed, extra)?, LoopState::default())
+            }
         };
         let state = if resume {
             let resumed = resume_state(saved, replay.episodes().map(|e| (e.index(), e.num_steps())));
@@ -833,9 +840,144 @@ pub fn latest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
     Ok(dir)
 }
 
+/// What a [`UserMethod`]'s constructor is given: the agent it joins (sizes: `image_size`,
+/// `frame_stack`, `channels_per_frame()`), the agent's Burn device and the run's seed.
+pub struct MethodContext<'a> {
+    /// The agent's config, its sizes derived from the run and the task.
+    pub agent: &'a AgentConfig,
+    /// The device the agent's tensors live on (`run.device`).
+    pub device: &'a Device,
+    /// `run.seed`.
+    pub seed: u64,
+}
+
+type BuildMethod = dyn Fn(&MethodContext<'_>) -> anyhow::Result<Box<dyn Exploration>>;
+
+/// An exploration method of the user's own (an [`Exploration`]), added to the agent beside the
+/// ones its `agent.method` builds. The loop calls `build` once per process: for a new run, and
+/// again on resume, where the checkpoint then restores the method's state (`load_state`).
+pub struct UserMethod {
+    name: String,
+    build: Box<BuildMethod>,
+}
+
+/// Builds the user's methods for `config`'s agent, checking each against the name it was added
+/// under (the name keys its metrics, its checkpoint state and `config.toml`'s `user_methods`).
+fn build_methods(methods: &[UserMethod], config: &TrainConfig, device: &Device) -> Result<Vec<Box<dyn Exploration>>> {
+    let context = MethodContext { agent: &config.agent, device, seed: config.run.seed };
+    methods
+        .iter()
+        .map(|method| {
+            let built = (method.build)(&context).with_context(|| format!("building user method `{}`", method.name))?;
+            anyhow::ensure!(
+                built.name() == method.name,
+                "user method `{}` built an exploration method named `{}`; add it under the name its `Exploration::name` \
+                 returns",
+                method.name,
+                built.name()
+            );
+            Ok(built)
+        })
+        .collect()
+}
+
+/// The training loop as a library: what `xtask train` runs, callable from a program that adds
+/// exploration methods of its own. It writes the same run directory (config.toml, train.csv,
+/// eval.csv, TensorBoard events, GIFs, positions, replay, checkpoints), so `xtask plot`, `report`,
+/// `eval` and `train --resume`'s rules all apply.
+///
+/// ```no_run
+/// # fn rnd(_: &xtask::MethodContext<'_>) -> anyhow::Result<Box<dyn cde_agents::Exploration>> { unimplemented!() }
+/// use xtask::{Preset, TrainConfig, Trainer};
+///
+/// let config = TrainConfig::resolve(Preset::Quick, None, &["run.task=knob".into(), "agent.method=rgb".into()])?;
+/// let summary = Trainer::new(config, "runs/rnd_knob").method("rnd", rnd).run()?;
+/// println!("stopped at step {}", summary.global_step);
+/// # Ok::<(), anyhow::Error>(())
+/// ```
+pub struct Trainer {
+    config: TrainConfig,
+    run_dir: PathBuf,
+    resume: bool,
+    methods: Vec<UserMethod>,
+}
+
+impl Trainer {
+    /// A run of `config` in `run_dir`, as `xtask train --run-dir` starts it: a directory that
+    /// already holds a run (a checkpoint or finished episodes) is resumed with its own
+    /// `config.toml`, never overwritten.
+    pub fn new(config: TrainConfig, run_dir: impl Into<PathBuf>) -> Trainer {
+        Trainer { config, run_dir: run_dir.into(), resume: false, methods: Vec::new() }
+    }
+
+    /// Continues the run in `run_dir` with its own `config.toml`, as `xtask train --resume`
+    /// does; `overrides` (`key=value`) may change only how long or where it runs
+    /// (`run.num_train_frames`, `run.max_wall_s`, `run.device`, `run.checkpoint_every_frames`)
+    /// and are recorded in `config.toml`.
+    pub fn resume(run_dir: impl Into<PathBuf>, overrides: &[String]) -> Result<Trainer> {
+        let run_dir = run_dir.into();
+        let path = run_dir.join("config.toml");
+        let config = TrainConfig::load_for_resume(&path, overrides)?;
+        if !overrides.is_empty() {
+            // Recorded, so the run directory says how it was run.
+            write_atomic(&path, config.to_toml()?.as_bytes())?;
+            println!("{}: {}", path.display(), overrides.join(" "));
+        }
+        Ok(Trainer { config, run_dir, resume: true, methods: Vec::new() })
+    }
+
+    /// Adds an exploration method built by `build` (once for a new run, once more on every
+    /// resume), named `name`: its `Exploration::name`, which keys its metrics (`name/...` in
+    /// train.csv), its checkpoint state and the run's label in plots (`rgb+name`).
+    pub fn method(
+        mut self,
+        name: &str,
+        build: impl Fn(&MethodContext<'_>) -> anyhow::Result<Box<dyn Exploration>> + 'static,
+    ) -> Trainer {
+        self.methods.push(UserMethod { name: name.to_owned(), build: Box::new(build) });
+        self
+    }
+
+    /// Trains until `run.num_train_frames`, `run.max_wall_s` or Ctrl-C (which checkpoints first),
+    /// logging and checkpointing as `xtask train` does.
+    pub fn run(self) -> Result<Summary> {
+        let Trainer { mut config, run_dir, mut resume, methods } = self;
+        if !resume && holds_run(&run_dir) {
+            println!("{} already holds a run; resuming it with its own config.toml", run_dir.display());
+            config = TrainConfig::load(&run_dir.join("config.toml"))?;
+            resume = true;
+        }
+        let names: Vec<String> = methods.iter().map(|m| m.name.clone()).collect();
+        let config = if resume {
+            let recorded = TrainConfig::load(&run_dir.join("config.toml")).map(|c| c.user_methods).unwrap_or_default();
+            anyhow::ensure!(
+                recorded == names,
+                "{} was trained with user methods {recorded:?} (config.toml `user_methods`) but this program adds \
+                 {names:?}; resume it from a program that adds the same methods in the same order{}",
+                run_dir.display(),
+                if names.is_empty() { " (`xtask train` adds none: use the program that trained it)" } else { "" }
+            );
+            if config.user_methods.is_empty() {
+                config.user_methods = recorded;
+            }
+            config
+        } else {
+            anyhow::ensure!(
+                config.user_methods.is_empty() || config.user_methods == names,
+                "config.user_methods is {:?} but this program adds {names:?}; leave the field empty (the trainer \
+                 fills it)",
+                config.user_methods
+            );
+            config.user_methods = names;
+            config
+        };
+        train(config, &run_dir, resume, &methods)
+    }
+}
+
 /// Trains with `config` in `run_dir` (a new run: `config.toml` is written first) or resumes the
 /// run there. Ctrl-C checkpoints and returns early.
-pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summary> {
+fn train(config: TrainConfig, run_dir: &Path, resume: bool, methods: &[UserMethod]) -> Result<Summary> {
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     if !resume {
         // Checked before config.toml is written, so the run there keeps its own.
@@ -866,11 +1008,16 @@ pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summar
     if config.env.shaping == cde_envs::Shaping::Dense {
         eprintln!("note: env.shaping = dense: a shaped reward for checking the pipeline, not the paper's sparse setting");
     }
-    let mut workspace = Workspace::new(config, run_dir, resume)?;
+    let mut workspace = Workspace::new(config, run_dir, resume, methods)?;
     let summary = workspace.train(&stop)?;
     if summary.interrupted {
         let why = if summary.out_of_time { "the wall-clock budget (run.max_wall_s) is spent" } else { "interrupted" };
-        println!("{why}: stopped at step {}; resume with `cargo xtask train --resume {}`", summary.global_step, run_dir.display());
+        let how = if methods.is_empty() {
+            format!("`cargo xtask train --resume {}`", run_dir.display())
+        } else {
+            "the program that adds its user methods (`Trainer::new` or `Trainer::resume` on the same directory)".to_owned()
+        };
+        println!("{why}: stopped at step {}; resume with {how}", summary.global_step);
     }
     Ok(summary)
 }
@@ -880,6 +1027,13 @@ pub fn train(config: TrainConfig, run_dir: &Path, resume: bool) -> Result<Summar
 pub fn eval(checkpoint: &Path, episodes: u32, seed: u64, out: Option<&Path>) -> Result<f64> {
     let checkpoint = if checkpoint.join("agent").is_dir() { checkpoint.to_path_buf() } else { latest_checkpoint(checkpoint)? };
     let config = TrainConfig::load(&checkpoint.join("config.toml"))?;
+    anyhow::ensure!(
+        config.user_methods.is_empty(),
+        "{} was trained with user methods {:?}, which only the program that adds them can build; evaluate it there \
+         (its runs evaluate on schedule, see eval.csv)",
+        checkpoint.display(),
+        config.user_methods
+    );
     let task = TaskSpec::get(&config.run.task)?;
     let device = burn_device(config.run.device)?;
     let mut agent = Agent::load(checkpoint.join("agent"), &device).with_context(|| format!("loading {}", checkpoint.display()))?;
@@ -962,7 +1116,7 @@ mod tests {
         // A new run refuses it before writing its config.toml over the run's own.
         std::fs::write(dir.path().join("config.toml"), "the run's own").unwrap();
         let config = TrainConfig::resolve(crate::config::Preset::Quick, None, &[]).unwrap();
-        let err = train(config, dir.path(), false).unwrap_err().to_string();
+        let err = train(config, dir.path(), false, &[]).unwrap_err().to_string();
         assert!(err.contains("already holds a run") && err.contains("--resume"), "{err}");
         assert_eq!(std::fs::read_to_string(dir.path().join("config.toml")).unwrap(), "the run's own");
     }

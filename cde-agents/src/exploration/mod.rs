@@ -2,7 +2,7 @@
 //! auxiliary loss reaches the DrQ-v2 update. CDE's reconstruction reward ([`ReconstructionReward`]),
 //! DRND ([`Drnd`]) and the RGBM pixel-count reward ([`PixelReward`]) are implemented through it,
 //! and a method defined outside this crate plugs in the same way
-//! (`cde-agents/examples/rnd.rs` adds plain RND).
+//! (`xtask/examples/train_rnd.rs` adds plain RND and trains it).
 //!
 //! **When the reward is computed** (`AgentConfig::intrinsic_timing`). With `collect`, the paper's
 //! Algorithm 1 and the default, a method that [`Exploration::rewards_at_collection`] computes its
@@ -10,7 +10,7 @@
 //! o_{t+1} ([`CollectionInput`]: no augmentation, the current networks, the given mask of o_{t+1},
 //! CDE's per-sample reconstruction loss of it). The loop stores it with the transition and the
 //! replay's n-step return sums r_env + r_int per step. A method that does not reward at
-//! collection (the default, e.g. `examples/rnd.rs`), and every method with `update`, has its
+//! collection (the default, e.g. RND in `xtask/examples/train_rnd.rs`), and every method with `update`, has its
 //! reward computed on each replay batch instead, as below.
 //!
 //! Within [`crate::Agent::update`], before the critic step, every method's
