@@ -1,5 +1,7 @@
 //! The agent: DrQ-v2 (`act`, `update_critic`, `update_actor`, `update`) with the CDE concept model
-//! and the exploration methods plugged in where the paper puts them (checkpoints: `checkpoint.rs`).
+//! and the exploration methods plugged in where the paper puts them. Elsewhere: the concept
+//! model's terms and the gate (`concept.rs`), CDE's loss (`cde::cde_loss`), the exploration loop
+//! (`exploration/mod.rs`), the input checks (`checks.rs`), checkpoints (`checkpoint.rs`).
 
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -10,42 +12,20 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::adam::{Adam, AdamConfig};
-use crate::cde::{self, ConceptEmbeddings, ConceptHead, ConceptHeadConfig, MaskDecoder, MaskDecoderConfig};
+use crate::cde::{self, ConceptEmbeddings, ConceptHeadConfig, MaskDecoderConfig};
+use crate::checks::{check_acting_inputs, check_batch, check_observations};
+use crate::concept::{ConceptModel, Gate, Reconstruction};
+use crate::encoder_grad::EncoderTape;
 use crate::config::{AgentConfig, ConceptInput, GateSource, IntrinsicTiming, encoder_sizes};
 use crate::drqv2::{self, Actor, Critic, Encoder, EncoderConfig, Features, HeadConfig};
 use crate::error::{Error, Result};
 use crate::exploration::{
-    CollectionInput, Drnd, Exploration, ExplorationInput, PixelReward, ReconstructionLoss, ReconstructionReward,
+    self, CollectionInput, Drnd, Exploration, ExplorationInput, PixelReward, ReconstructionLoss, ReconstructionReward,
 };
 use crate::init::LayerInit;
 use crate::metrics::{Metrics, names};
 use crate::params::{non_finite, soft_update};
 use crate::rng::{stream, streams};
-
-/// The concept head and mask decoder of the CDE variants.
-#[derive(Clone, Debug)]
-pub(crate) struct ConceptModel {
-    pub(crate) head: ConceptHead,
-    pub(crate) decoder: MaskDecoder,
-}
-
-/// CDE's reconstruction term of one critic update: the mean BCE (no autodiff, for the metrics),
-/// the surrogate that carries β·L_recons into the graph at the decoder's hidden map, and the
-/// transposed convs' hand-written gradients (`decoder_grad.rs`).
-struct ReconTerms {
-    loss: Tensor<1>,
-    surrogate: Tensor<1>,
-    deconv_grads: GradientsParams,
-}
-
-/// Where the gate p comes from in one forward pass.
-enum Gate<'a> {
-    /// Pixel counts of the newest frame's masks `[N, C]`: of the given masks (`given`), counted
-    /// on the unshifted frame, or of the ground truth (`clean`).
-    Counts(&'a [u32]),
-    /// The decoder's own prediction.
-    Predicted,
-}
 
 /// The last inference forward pass of the encoder (and concept head), kept so that acting on the
 /// observation whose collection-time reward was just computed encodes it once: Algorithm 1
@@ -314,69 +294,12 @@ impl Agent {
         out
     }
 
-    fn check_observations(&self, frames: &[u8], masks: Option<&[u8]>, count: usize) -> Result<()> {
-        let per_obs = 3 * self.config.frame_stack * self.frame_pixels();
-        if count == 0 || frames.len() != count * per_obs {
-            return Err(Error::shape(
-                "observation",
-                format!(
-                    "expected {count} x [3K={}, {s}, {s}] = {} bytes, got {}",
-                    3 * self.config.frame_stack,
-                    count * per_obs,
-                    frames.len(),
-                    s = self.config.image_size
-                ),
-            ));
-        }
-        if let Some(masks) = masks {
-            let per_masks = self.config.frame_stack * self.config.num_concepts * self.frame_pixels();
-            if masks.len() != count * per_masks {
-                return Err(Error::shape(
-                    "masks",
-                    format!(
-                        "expected {count} x [K={}, C={}, {s}, {s}] = {} bytes, got {}",
-                        self.config.frame_stack,
-                        self.config.num_concepts,
-                        count * per_masks,
-                        masks.len(),
-                        s = self.config.image_size
-                    ),
-                ));
-            }
-        }
-        Ok(())
-    }
-
     /// Where the gate p comes from when acting with this `eval_mode` (with `false`, also in
     /// [`Agent::update`]): `cde.gate_source_eval` or `cde.gate_source_train`. `None` for methods
     /// without a concept head, which have no gate.
     pub fn gate_source(&self, eval_mode: bool) -> Option<GateSource> {
         let cde = &self.config.cde;
         self.concept.is_some().then_some(if eval_mode { cde.gate_source_eval } else { cde.gate_source_train })
-    }
-
-    /// The gate of one side of a replay batch in `update` (`cde.gate_source_train`):
-    /// `given_counts` are the pixel counts of the newest frame's given masks on the unshifted
-    /// frame `[B, C]` (as acting counts them), `clean_counts` its clean counts `[B, C]`.
-    fn train_gate<'a>(&self, given_counts: &'a [u32], clean_counts: &'a [u32]) -> Gate<'a> {
-        match self.config.cde.gate_source_train {
-            GateSource::Given => Gate::Counts(given_counts),
-            GateSource::Clean => Gate::Counts(clean_counts),
-            GateSource::Predicted => Gate::Predicted,
-        }
-    }
-
-    /// p = 1[#pixels >= eps] as a `[N, C]` tensor on `device`: from pixel counts, or from the
-    /// decoder's logits.
-    fn gate(&self, gate: Gate<'_>, decoder: &MaskDecoder, embeddings: &ConceptEmbeddings, device: &Device) -> Tensor<2> {
-        let [count, concepts, _] = embeddings.c_plus.dims();
-        match gate {
-            Gate::Counts(counts) => upload(cde::gate_from_counts(counts, self.config.cde.eps), [count, concepts], device),
-            Gate::Predicted => {
-                let logits = decoder.forward(embeddings.c_plus.clone().detach().inner());
-                cde::gate_from_logits(logits, self.config.cde.mask_threshold, self.config.cde.eps).to_device(device)
-            }
-        }
     }
 
     /// The encoder's (and concept head's) inference pass on `count` observations, reusing the
@@ -407,10 +330,8 @@ impl Agent {
     fn infer_features(&mut self, obs: &[u8], masks: Option<&[u8]>, count: usize, gate: Gate<'_>) -> Features {
         let Encoded { repr, embeddings, .. } = self.encode(obs, masks, count);
         let (repr, embeddings) = (repr.clone(), embeddings.clone());
-        let concept = self.concept.as_ref().zip(embeddings).map(|(model, embeddings)| {
-            let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
-            cde::mix(&embeddings, p)
-        });
+        let concept =
+            self.concept.as_ref().zip(embeddings).map(|(model, embeddings)| model.concept(&embeddings, gate, &self.config.cde, &self.device));
         Features { repr, concept }
     }
 
@@ -452,41 +373,9 @@ impl Agent {
         step: u64,
         eval_mode: bool,
     ) -> Result<Vec<f32>> {
-        self.check_observations(obs, masks, count)?;
-        if let Some(counts) = clean_counts {
-            let expected = count * self.config.num_concepts;
-            if counts.len() != expected {
-                return Err(Error::shape(
-                    "clean_counts",
-                    format!("expected {count} x [C={}] = {expected} counts, got {}", self.config.num_concepts, counts.len()),
-                ));
-            }
-        }
-        let components = self.config.method.components();
+        check_observations(&self.config, obs, masks, count)?;
         let source = self.gate_source(eval_mode);
-        if masks.is_none() {
-            if components.mask_input {
-                return Err(Error::MasksRequired {
-                    method: self.config.method.to_string(),
-                    why: "RGBM reads the masks as input channels",
-                    fix: "nothing: RGBM always needs a mask source",
-                });
-            }
-            if source == Some(GateSource::Given) {
-                return Err(Error::MasksRequired {
-                    method: self.config.method.to_string(),
-                    why: "the gate p comes from the given masks",
-                    fix: if eval_mode { "cde.gate_source_eval = \"predicted\"" } else { "cde.gate_source_train = \"predicted\"" },
-                });
-            }
-        }
-        if clean_counts.is_none() && source == Some(GateSource::Clean) {
-            return Err(Error::CleanCountsRequired {
-                method: self.config.method.to_string(),
-                why: "the gate p counts the clean masks when acting",
-                fix: if eval_mode { "cde.gate_source_eval = \"predicted\"" } else { "cde.gate_source_train = \"given\"" },
-            });
-        }
+        check_acting_inputs(&self.config, source, masks, clean_counts, count, eval_mode)?;
         let action_dim = self.config.action_dim;
         if !eval_mode && step < self.config.num_expl_steps {
             return Ok((0..count * action_dim).map(|_| self.rng.random_range(-1.0f32..1.0)).collect());
@@ -498,12 +387,7 @@ impl Agent {
             }
             _ => Vec::new(),
         };
-        let gate = match (source, clean_counts) {
-            (Some(GateSource::Given), _) => Gate::Counts(&given_counts),
-            (Some(GateSource::Clean), Some(counts)) => Gate::Counts(counts),
-            _ => Gate::Predicted,
-        };
-        let features = self.infer_features(obs, masks, count, gate);
+        let features = self.infer_features(obs, masks, count, Gate::acting(source, &given_counts, clean_counts));
         let mu: Vec<f32> = self.actor.valid().forward(&features).into_data().try_to_vec().expect("f32 actions");
         if eval_mode {
             return Ok(mu);
@@ -527,12 +411,11 @@ impl Agent {
     /// # Errors
     /// Wrong buffer sizes, masks missing where a method needs them, a failing method.
     pub fn collection_rewards(&mut self, obs: &[u8], masks: Option<&[u8]>, count: usize, step: u64) -> Result<Vec<f32>> {
-        let mut total = vec![0.0f32; count];
         let collect = self.config.intrinsic_timing == IntrinsicTiming::Collect;
         if !collect || !self.explorations.iter().any(|e| e.rewards_at_collection()) {
-            return Ok(total);
+            return Ok(vec![0.0; count]);
         }
-        self.check_observations(obs, masks, count)?;
+        check_observations(&self.config, obs, masks, count)?;
         if masks.is_none() && self.config.method.uses_masks() {
             return Err(Error::MasksRequired {
                 method: self.config.method.to_string(),
@@ -558,20 +441,7 @@ impl Agent {
             reconstruction: reconstruction.as_ref(),
             device: &self.device,
         };
-        for exploration in self.explorations.iter_mut().filter(|e| e.rewards_at_collection()) {
-            let Some(reward) = exploration.collection_reward(&collection)? else { continue };
-            if reward.dims() != [count] {
-                return Err(Error::Exploration {
-                    name: exploration.name().to_owned(),
-                    message: format!("collection-time reward has shape {:?}, expected [{count}]", reward.dims()),
-                });
-            }
-            let values: Vec<f32> = reward.into_data().try_to_vec().expect("f32 rewards");
-            for (sum, value) in total.iter_mut().zip(values) {
-                *sum += value;
-            }
-        }
-        Ok(total)
+        exploration::collection_rewards(&mut self.explorations, &collection, count)
     }
 
     /// The decoder's mask probabilities for `count` observations `[N, 3K, H, W]`: `[N, C, H, W]`
@@ -581,7 +451,7 @@ impl Agent {
     /// A method without a concept head, or wrong buffer sizes.
     pub fn predicted_mask_probabilities(&self, obs: &[u8], count: usize) -> Result<Vec<f32>> {
         let model = self.concept.as_ref().ok_or_else(|| Error::NoConceptHead { method: self.config.method.to_string() })?;
-        self.check_observations(obs, None, count)?;
+        check_observations(&self.config, obs, None, count)?;
         let size = self.config.image_size;
         let obs = upload(to_f32(obs), [count, self.config.input_channels(), size, size], &self.device);
         let repr = self.encoder.valid().forward(obs);
@@ -610,64 +480,6 @@ impl Agent {
             .collect())
     }
 
-    fn check_batch(&self, batch: &Batch) -> Result<()> {
-        let c = &self.config;
-        let mismatch = |what: &str, got: usize, want: usize, field: &str| {
-            Error::shape("batch", format!("{what} is {got} but the agent's `{field}` is {want}"))
-        };
-        if batch.batch_size == 0 {
-            return Err(Error::shape("batch", "is empty".to_owned()));
-        }
-        if batch.frame_stack != c.frame_stack {
-            return Err(mismatch("frame_stack", batch.frame_stack, c.frame_stack, "frame_stack"));
-        }
-        if batch.height != c.image_size || batch.width != c.image_size {
-            return Err(Error::shape(
-                "batch",
-                format!("frames are {}x{} but the agent's `image_size` is {}", batch.width, batch.height, c.image_size),
-            ));
-        }
-        if batch.action_dim != c.action_dim {
-            return Err(mismatch("action_dim", batch.action_dim, c.action_dim, "action_dim"));
-        }
-        if c.method.uses_masks() && batch.num_concepts != c.num_concepts {
-            return Err(mismatch("num_concepts", batch.num_concepts, c.num_concepts, "num_concepts"));
-        }
-        let b = batch.batch_size;
-        let plane = self.frame_pixels();
-        let expect = |what: &'static str, got: usize, want: usize| {
-            if got == want { Ok(()) } else { Err(Error::shape(what, format!("expected {want} values, got {got}"))) }
-        };
-        expect("batch.obs", batch.obs.len(), b * 3 * c.frame_stack * plane)?;
-        expect("batch.next_obs", batch.next_obs.len(), b * 3 * c.frame_stack * plane)?;
-        expect("batch.action", batch.action.len(), b * c.action_dim)?;
-        expect("batch.reward", batch.reward.len(), b)?;
-        expect("batch.intrinsic_reward", batch.intrinsic_reward.len(), b)?;
-        expect("batch.discount", batch.discount.len(), b)?;
-        if c.method.uses_masks() {
-            let masks = b * c.frame_stack * c.num_concepts * plane;
-            expect("batch.obs_masks", batch.obs_masks.len(), masks)?;
-            expect("batch.next_obs_masks", batch.next_obs_masks.len(), masks)?;
-        }
-        if self.gate_source(false) == Some(GateSource::Clean) {
-            if batch.obs_clean_counts.is_empty() || batch.next_obs_clean_counts.is_empty() {
-                return Err(Error::CleanCountsRequired {
-                    method: c.method.to_string(),
-                    why: "the batch has no obs_clean_counts / next_obs_clean_counts",
-                    fix: "cde.gate_source_train = \"given\"",
-                });
-            }
-            expect("batch.obs_clean_counts", batch.obs_clean_counts.len(), b * c.num_concepts)?;
-            expect("batch.next_obs_clean_counts", batch.next_obs_clean_counts.len(), b * c.num_concepts)?;
-        }
-        if self.gate_source(false) == Some(GateSource::Given) {
-            // Counted on the unshifted frames by the replay (`ReplayBuffer::sample` fills them).
-            expect("batch.obs_given_counts", batch.obs_given_counts.len(), b * c.num_concepts)?;
-            expect("batch.next_obs_given_counts", batch.next_obs_given_counts.len(), b * c.num_concepts)?;
-        }
-        Ok(())
-    }
-
     /// One DrQ-v2 gradient step on `batch` (sampled with the random shift) at agent step `step`:
     /// critic (and, for CDE, concept head, decoder and encoder through α·L_critic + β·L_recons)
     /// on the TD target of the n-step reward `batch.reward + batch.intrinsic_reward` (the latter
@@ -679,7 +491,7 @@ impl Agent {
     /// A batch that does not match the config, a failing exploration method, or a non-finite loss
     /// (the step has then been applied; lower the learning rate).
     pub fn update(&mut self, batch: &Batch, step: u64) -> Result<Metrics> {
-        self.check_batch(batch)?;
+        check_batch(&self.config, self.gate_source(false), batch)?;
         let std = self.schedule.value(step);
         let mut scalars: Vec<(String, Tensor<1>)> = Vec::new();
         let (features, critic_metrics) = self.update_critic(batch, step, std, &mut scalars)?;
@@ -707,8 +519,9 @@ impl Agent {
         Ok(metrics)
     }
 
-    /// DrQ-v2's `update_critic`, with CDE's concept model and the exploration methods. Returns the
-    /// (pre-step) features of `obs` for the actor and the critic's metrics.
+    /// DrQ-v2's `update_critic`, with CDE's concept model (c in the features, L_recons in the
+    /// loss) and the exploration methods' rewards and losses. Returns the (pre-step) features of
+    /// `obs` for the actor and the critic's metrics.
     #[allow(clippy::type_complexity)]
     fn update_critic(
         &mut self,
@@ -717,76 +530,26 @@ impl Agent {
         std: f64,
         scalars: &mut Vec<(String, Tensor<1>)>,
     ) -> Result<(Features, Vec<(String, Tensor<1>)>)> {
-        let b = batch.batch_size;
-        let size = self.config.image_size;
-        let channels = self.config.input_channels();
-        let mask_input = self.config.method.components().mask_input;
-        let obs_input = self.network_input(&batch.obs, mask_input.then_some(&batch.obs_masks[..]), b);
-        let next_input = self.network_input(&batch.next_obs, mask_input.then_some(&batch.next_obs_masks[..]), b);
-        let obs = upload(obs_input, [b, channels, size, size], &self.device);
-        let next_obs = upload(next_input, [b, channels, size, size], &self.device);
-        let wants_next_recon = self.explorations.iter().any(|e| e.needs_next_reconstruction());
+        let (b, a, cde) = (batch.batch_size, self.config.action_dim, self.config.cde.clone());
+        let obs = self.network_input_tensor(&batch.obs, &batch.obs_masks, b);
+        let next_obs = self.network_input_tensor(&batch.next_obs, &batch.next_obs_masks, b);
 
         // Features of obs. The graph starts at the encoder's output; the encoder's own gradient
         // is computed by hand from this leaf's gradient (encoder_grad.rs: much faster on the CPU).
         let (repr, encoder_tape) = self.encoder.forward_taped(obs.clone());
         let repr = Tensor::from_inner(repr).require_grad();
-        let mut recon = None;
-        let mut reconstruction = None;
-        let mut visible = None;
-        let concept = match &self.concept {
-            None => None,
-            Some(model) => {
-                let embeddings = model.head.forward(repr.clone());
-                let masks = batch.last_obs_masks();
-                let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.device);
-                // The decoder's transposed convs run outside the graph with a hand-written
-                // backward (decoder_grad.rs); β·L_recons reaches its first layer, c+, the head and
-                // the encoder through the surrogate sum(hidden · dL/dhidden).
-                let hidden = model.decoder.hidden(embeddings.c_plus.clone());
-                let (logits, tape) = model.decoder.deconvs_taped(hidden.clone(), self.config.num_concepts);
-                let per_sample = cde::bce_per_sample(logits.clone(), target.clone());
-                let grad_logits = cde::bce_gradient(logits, target).mul_scalar(self.config.cde.beta);
-                let (deconv_grads, grad_hidden) = model.decoder.deconvs_backward(tape, grad_logits);
-                let gate = self.train_gate(&batch.obs_given_counts, &batch.obs_clean_counts);
-                let p = self.gate(gate, &model.decoder.valid(), &embeddings, &self.device);
-                visible = Some(p.clone().mean());
-                recon = Some(ReconTerms {
-                    loss: per_sample.clone().mean(),
-                    surrogate: hidden.mul(Tensor::from_inner(grad_hidden)).sum(),
-                    deconv_grads,
-                });
-                reconstruction = Some(ReconstructionLoss { obs: per_sample, next_obs: None });
-                Some(cde::mix(&embeddings, Tensor::from_inner(p)))
-            }
-        };
-        let features = Features { repr: repr.clone(), concept };
+        let concept = self.concept.as_ref().map(|model| {
+            let gate = Gate::training(cde.gate_source_train, &batch.obs_given_counts, &batch.obs_clean_counts);
+            model.train_pass(repr.clone(), self.mask_target(&batch.last_obs_masks(), b), gate, &cde, &self.device)
+        });
+        let features = Features { repr: repr.clone(), concept: concept.as_ref().map(|pass| pass.c.clone()) };
 
-        // Features of next_obs with the online encoder, without gradient.
-        let next_repr = self.encoder.valid().forward(next_obs.clone());
-        let next_concept = match &self.concept {
-            None => None,
-            Some(model) => {
-                let decoder = model.decoder.valid();
-                let embeddings = model.head.valid().forward(next_repr.clone());
-                if wants_next_recon {
-                    let masks = batch.last_next_obs_masks();
-                    let target = upload(to_f32(&masks), [b, self.config.num_concepts, size, size], &self.device);
-                    let logits = decoder.forward(embeddings.c_plus.clone());
-                    if let Some(r) = reconstruction.as_mut() {
-                        r.next_obs = Some(cde::bce_per_sample(logits, target));
-                    }
-                }
-                let gate = self.train_gate(&batch.next_obs_given_counts, &batch.next_obs_clean_counts);
-                let p = self.gate(gate, &decoder, &embeddings, &self.device);
-                Some(cde::mix(&embeddings, p))
-            }
-        };
-        let next_features = Features { repr: next_repr, concept: next_concept };
+        let (next_features, next_recons) = self.next_features(batch, &next_obs);
 
         // Intrinsic rewards and auxiliary losses. A method that rewarded at collection time
         // (Algorithm 1) has its reward in the batch's n-step `intrinsic_reward` already.
-        let collect = self.config.intrinsic_timing == IntrinsicTiming::Collect;
+        let reconstruction =
+            concept.as_ref().map(|pass| ReconstructionLoss { obs: pass.reconstruction.per_sample.clone(), next_obs: next_recons });
         let input = ExplorationInput {
             batch,
             step,
@@ -799,77 +562,48 @@ impl Agent {
             train_device: &self.train_device,
             reward_at_update: true,
         };
-        // r_int summed over the n-step window as stored at collection, plus update-time rewards.
-        let mut intrinsic = upload(batch.intrinsic_reward.clone(), [b], &self.device);
-        let mut auxiliary: Vec<Tensor<1>> = Vec::new();
-        for exploration in &mut self.explorations {
-            let reward_at_update = !(collect && exploration.rewards_at_collection());
-            let output = exploration.evaluate(&ExplorationInput { reward_at_update, ..input })?;
-            let name = exploration.name().to_owned();
-            if let Some(reward) = output.intrinsic_reward.filter(|_| reward_at_update) {
-                let reward = reward.without_autodiff();
-                if reward.dims() != [b] {
-                    return Err(Error::Exploration {
-                        name,
-                        message: format!("intrinsic reward has shape {:?}, expected [{b}]", reward.dims()),
-                    });
-                }
-                intrinsic = intrinsic.add(reward);
-            }
-            auxiliary.extend(output.auxiliary_loss);
-            for (metric, value) in output.metrics {
-                scalars.push((format!("{name}/{metric}"), value.detach().without_autodiff().reshape([1])));
-            }
-        }
+        let collect = self.config.intrinsic_timing == IntrinsicTiming::Collect;
+        let stored = upload(batch.intrinsic_reward.clone(), [b], &self.device);
+        let explored = exploration::evaluate_at_update(&mut self.explorations, &input, collect, stored)?;
+        scalars.extend(explored.metrics);
 
-        // The TD target, without gradient.
+        // The TD target, without gradient: r + γ^n · min(Q1', Q2') at a' ~ π(next_obs).
         let next_mu = self.actor.valid().forward(&next_features);
-        let noise = upload(self.standard_normal(b * self.config.action_dim), [b, self.config.action_dim], &self.device);
+        let noise = upload(self.standard_normal(b * a), [b, a], &self.device);
         let next_action = drqv2::sample_action(next_mu, std, Some(self.config.stddev_clip), noise);
         let (target_q1, target_q2) = self.critic_target.forward(&next_features, next_action);
         let extrinsic = upload(batch.reward.clone(), [b, 1], &self.device);
-        let reward = extrinsic.clone().add(intrinsic.clone().reshape([b, 1]));
+        let reward = extrinsic.clone().add(explored.intrinsic.clone().reshape([b, 1]));
         let discount = upload(batch.discount.clone(), [b, 1], &self.device);
         let target_q = drqv2::td_target(reward, discount, target_q1, target_q2);
 
-        // The critic's loss, plus CDE's reconstruction loss and the auxiliary losses.
-        let action = upload(batch.action.clone(), [b, self.config.action_dim], &self.train_device);
+        // L_critic; for CDE, L_total = α·L_critic + β·L_recons; plus the methods' auxiliary losses.
+        let action = upload(batch.action.clone(), [b, a], &self.train_device);
         let (q1, q2) = self.critic.forward(&features, action);
         let critic_loss = drqv2::critic_loss(q1.clone(), q2.clone(), Tensor::from_inner(target_q.clone()));
-        // What is back-propagated (the surrogate stands for β·L_recons) and what is reported.
-        let (mut total, mut reported_total) = match &recon {
-            Some(terms) => {
-                let alpha = self.config.cde.alpha;
-                let reported = critic_loss.clone().detach().inner().mul_scalar(alpha).add(terms.loss.clone().mul_scalar(self.config.cde.beta));
-                (critic_loss.clone().mul_scalar(alpha).add(terms.surrogate.clone()), reported)
-            }
-            None => (critic_loss.clone(), critic_loss.clone().detach().inner()),
+        let mut loss = match &concept {
+            Some(pass) => cde::cde_loss(cde.alpha, critic_loss.clone(), cde.beta, pass.reconstruction.surrogate.clone()),
+            None => critic_loss.clone(),
         };
-        for loss in auxiliary {
-            reported_total = reported_total.add(loss.clone().detach().inner());
-            total = total.add(loss);
-        }
-        let mut grads = total.backward();
-        if let Some(grad_repr) = repr.grad_remove(&mut grads) {
-            let mut encoder_grads = self.encoder.backward(encoder_tape, grad_repr);
-            self.encoder = self.encoder_opt.step("encoder", self.encoder.clone(), &mut encoder_grads);
-        }
-        if let Some(model) = self.concept.as_mut() {
-            let mut head_grads = GradientsParams::from_module(&mut grads, &model.head);
-            model.head = self.encoder_opt.step("concept_head", model.head.clone(), &mut head_grads);
-            let mut decoder_grads = GradientsParams::from_module(&mut grads, &model.decoder);
-            if let Some(terms) = recon.as_mut() {
-                model.decoder.move_deconv_gradients(std::mem::take(&mut terms.deconv_grads), &mut decoder_grads);
-            }
-            model.decoder = self.decoder_opt.step("decoder", model.decoder.clone(), &mut decoder_grads);
-        }
-        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
-        self.critic = self.critic_opt.step("critic", self.critic.clone(), &mut critic_grads);
-        for exploration in &mut self.explorations {
-            exploration.apply_gradients(&mut grads)?;
+        // What is reported: L_total with the BCE itself (the surrogate only carries its gradient).
+        let mut reported_total = concept.as_ref().map(|pass| {
+            cde::cde_loss(cde.alpha, critic_loss.clone().detach().inner(), cde.beta, pass.reconstruction.per_sample.clone().mean())
+        });
+        for auxiliary in explored.auxiliary {
+            reported_total = reported_total.map(|total| total.add(auxiliary.clone().detach().inner()));
+            loss = loss.add(auxiliary);
         }
 
         let plain = |t: Tensor<1>| t.detach().without_autodiff();
+        let mut cde_metrics = Vec::new();
+        let reconstruction = concept.map(|pass| {
+            cde_metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(pass.reconstruction.per_sample.clone().mean())));
+            cde_metrics.extend(reported_total.map(|total| (names::CDE_TOTAL_LOSS.to_owned(), total)));
+            cde_metrics.push((names::CDE_VISIBLE_FRACTION.to_owned(), pass.visible));
+            pass.reconstruction
+        });
+        self.step_critic(loss, &repr, encoder_tape, reconstruction)?;
+
         let mut metrics = vec![
             (names::CRITIC_TARGET_Q.to_owned(), target_q.mean()),
             (names::CRITIC_Q1.to_owned(), plain(q1.mean())),
@@ -878,16 +612,70 @@ impl Agent {
             (names::BATCH_REWARD.to_owned(), extrinsic.mean()),
         ];
         if !self.explorations.is_empty() {
-            metrics.push((names::INTRINSIC_REWARD.to_owned(), intrinsic.mean()));
+            metrics.push((names::INTRINSIC_REWARD.to_owned(), explored.intrinsic.mean()));
         }
-        if let Some(recon) = recon.map(|terms| terms.loss) {
-            metrics.push((names::CDE_RECONS_LOSS.to_owned(), plain(recon)));
-            metrics.push((names::CDE_TOTAL_LOSS.to_owned(), reported_total));
-        }
-        if let Some(v) = visible {
-            metrics.push((names::CDE_VISIBLE_FRACTION.to_owned(), v));
-        }
+        metrics.extend(cde_metrics);
         Ok((features, metrics))
+    }
+
+    /// The features of an update's `next_obs` (its network input), from the online encoder and
+    /// head without gradient, and, when a method asks for it, their per-sample L_recons.
+    fn next_features(&self, batch: &Batch, next_obs: &Tensor<4>) -> (Features, Option<Tensor<1>>) {
+        let repr = self.encoder.valid().forward(next_obs.clone());
+        let mut recons = None;
+        let concept = self.concept.as_ref().map(|model| {
+            let cde = &self.config.cde;
+            let embeddings = model.head.valid().forward(repr.clone());
+            if self.explorations.iter().any(|e| e.needs_next_reconstruction()) {
+                let logits = model.decoder.valid().forward(embeddings.c_plus.clone());
+                let target = self.mask_target(&batch.last_next_obs_masks(), batch.batch_size);
+                recons = Some(cde::bce_per_sample(logits, target));
+            }
+            let gate = Gate::training(cde.gate_source_train, &batch.next_obs_given_counts, &batch.next_obs_clean_counts);
+            model.concept(&embeddings, gate, cde, &self.device)
+        });
+        (Features { repr, concept }, recons)
+    }
+
+    /// "Update Critic, E_θ and MP_φ using L_total": one backward of `loss`; the encoder steps from
+    /// the gradient at its output `repr` (the convs' by hand, `encoder_grad.rs`), then the concept
+    /// model, the critic, and each exploration method's own networks.
+    fn step_critic(
+        &mut self,
+        loss: Tensor<1>,
+        repr: &Tensor<2>,
+        encoder_tape: EncoderTape,
+        reconstruction: Option<Reconstruction>,
+    ) -> Result<()> {
+        let mut grads = loss.backward();
+        if let Some(grad_repr) = repr.grad_remove(&mut grads) {
+            let mut encoder_grads = self.encoder.backward(encoder_tape, grad_repr);
+            self.encoder = self.encoder_opt.step("encoder", self.encoder.clone(), &mut encoder_grads);
+        }
+        if let (Some(model), Some(reconstruction)) = (self.concept.as_mut(), reconstruction) {
+            model.step(&mut grads, reconstruction, self.config.cde.beta, &mut self.encoder_opt, &mut self.decoder_opt);
+        }
+        let mut critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
+        self.critic = self.critic_opt.step("critic", self.critic.clone(), &mut critic_grads);
+        for exploration in &mut self.explorations {
+            exploration.apply_gradients(&mut grads)?;
+        }
+        Ok(())
+    }
+
+    /// A batch side's network input on the inference device, `[B, C_in, H, W]` (RGBM: with its
+    /// masks as channels).
+    fn network_input_tensor(&self, frames: &[u8], masks: &[u8], count: usize) -> Tensor<4> {
+        let mask_input = self.config.method.components().mask_input;
+        let input = self.network_input(frames, mask_input.then_some(masks), count);
+        let size = self.config.image_size;
+        upload(input, [count, self.config.input_channels(), size, size], &self.device)
+    }
+
+    /// The newest frame's masks `[B, C, H, W]` (0/1 bytes) as the decoder's BCE target.
+    fn mask_target(&self, masks: &[u8], count: usize) -> Tensor<4> {
+        let size = self.config.image_size;
+        upload(to_f32(masks), [count, self.config.num_concepts, size, size], &self.device)
     }
 
     /// DrQ-v2's `update_actor` on the detached features of the pre-step encoder, against the

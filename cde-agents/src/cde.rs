@@ -246,6 +246,14 @@ pub fn bce_gradient(logits: Tensor<4>, target: Tensor<4>) -> Tensor<4> {
     burn::tensor::activation::sigmoid(logits).sub(target).div_scalar(count)
 }
 
+/// CDE's objective (paper, Sec. "Concept-Driven Representation" and Algorithm 1):
+/// L_total = α·L_critic + β·L_recons. The update back-propagates it with the reconstruction's
+/// graph stand-in for L_recons (`concept.rs`, `Reconstruction::surrogate`) and reports it with
+/// the BCE itself (`cde/total_loss`).
+pub fn cde_loss(alpha: f64, critic_loss: Tensor<1>, beta: f64, recons_loss: Tensor<1>) -> Tensor<1> {
+    critic_loss.mul_scalar(alpha).add(recons_loss.mul_scalar(beta))
+}
+
 /// The gate from predicted masks: p = 1 when at least `eps` pixels have
 /// sigmoid(logit) > `threshold`.
 ///

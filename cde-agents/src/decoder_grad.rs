@@ -104,17 +104,17 @@ impl MaskDecoder {
     }
 
     /// Moves the transposed convs' gradients out of `from` (what [`MaskDecoder::deconvs_backward`]
-    /// returned) into `into` (the first layer's, from the update's graph), so one optimizer step
-    /// sees the whole decoder.
-    pub(crate) fn move_deconv_gradients(&self, mut from: GradientsParams, into: &mut GradientsParams) {
+    /// returned) into `into` (the first layer's, from the update's graph), times `scale` (β, the
+    /// weight of the loss they are the gradient of), so one optimizer step sees the whole decoder.
+    pub(crate) fn move_deconv_gradients(&self, mut from: GradientsParams, into: &mut GradientsParams, scale: f64) {
         for deconv in &self.deconvs {
             if let Some(grad) = from.remove::<4>(deconv.weight.id) {
-                into.register(deconv.weight.id, grad);
+                into.register(deconv.weight.id, grad.mul_scalar(scale));
             }
             if let Some(bias) = &deconv.bias
                 && let Some(grad) = from.remove::<1>(bias.id)
             {
-                into.register(bias.id, grad);
+                into.register(bias.id, grad.mul_scalar(scale));
             }
         }
     }
@@ -229,7 +229,7 @@ mod tests {
             let fc_grads = GradientsParams::from_module(&mut rest, &decoder);
             let mut got = {
                 let mut all = fc_grads;
-                decoder.move_deconv_gradients(got, &mut all);
+                decoder.move_deconv_gradients(got, &mut all, 1.0);
                 all
             };
 

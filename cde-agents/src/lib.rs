@@ -15,6 +15,13 @@
 //! [`Agent::load`]) hold networks, optimizer states, counters and random streams; the weights are a
 //! safetensors file that `safetensors.torch.load_file` opens (`checkpoint.rs` names them).
 //!
+//! **Reading the update.** [`Agent::update`] is DrQ-v2's: `update_critic`, `update_actor`, the
+//! target critic's EMA (`agent.rs`). In `update_critic`, CDE's concept model adds c to the
+//! features and L_recons to the loss (`concept.rs`: the gate p, c = p·c+ + (1-p)·c-, the
+//! decoder's BCE and its gradient, the head's and decoder's steps), the objective is
+//! [`cde_loss`], L_total = α·L_critic + β·L_recons, and the exploration methods' rewards and
+//! losses come from one loop (`exploration/mod.rs`).
+//!
 //! This crate never samples replay batches, steps environments or writes logs: `cde-core` owns
 //! the replay buffer (its `Batch` arrives shifted and with the n-step return), `xtask` the loop.
 //!
@@ -38,6 +45,8 @@ mod adam;
 mod agent;
 mod cde;
 mod checkpoint;
+mod checks;
+mod concept;
 mod config;
 mod cpu_conv;
 mod decoder_grad;
@@ -60,7 +69,7 @@ pub use burn;
 pub use adam::{Adam, AdamConfig};
 pub use agent::Agent;
 pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
-pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, gate_from_counts, gate_from_logits, mix};
+pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, cde_loss, gate_from_counts, gate_from_logits, mix};
 pub use config::{
     AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource,
     IntrinsicTiming, Method, PixelRewardConfig, RewardFrame,

@@ -34,7 +34,7 @@ pub use recon::ReconstructionReward;
 use burn::tensor::{Device, Gradients, Tensor};
 use cde_core::Batch;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::record::StateRecord;
 
 /// Per-sample reconstruction losses of the CDE variants' mask decoder, without gradient.
@@ -214,4 +214,72 @@ pub trait Exploration: Send {
         let _ = record;
         Ok(())
     }
+}
+
+/// What the exploration methods give one update.
+pub(crate) struct UpdateTerms {
+    /// The TD target's intrinsic reward `[B]`: the batch's stored n-step sum plus every
+    /// update-time reward.
+    pub(crate) intrinsic: Tensor<1>,
+    /// The auxiliary losses, in the autodiff graph, added to the critic's loss.
+    pub(crate) auxiliary: Vec<Tensor<1>>,
+    /// `NAME/METRIC` scalars, `[1]` each, without gradient.
+    pub(crate) metrics: Vec<(String, Tensor<1>)>,
+}
+
+/// Runs every method's [`Exploration::evaluate`] on one update, in order. With `collect`
+/// (`intrinsic_timing = collect`), a method that rewarded at collection adds no reward here:
+/// its reward is already in `stored`, the batch's n-step `intrinsic_reward` `[B]`.
+pub(crate) fn evaluate_at_update(
+    explorations: &mut [Box<dyn Exploration>],
+    input: &ExplorationInput<'_>,
+    collect: bool,
+    stored: Tensor<1>,
+) -> Result<UpdateTerms> {
+    let b = input.batch.batch_size;
+    let mut terms = UpdateTerms { intrinsic: stored, auxiliary: Vec::new(), metrics: Vec::new() };
+    for exploration in explorations {
+        let reward_at_update = !(collect && exploration.rewards_at_collection());
+        let output = exploration.evaluate(&ExplorationInput { reward_at_update, ..*input })?;
+        let name = exploration.name().to_owned();
+        if let Some(reward) = output.intrinsic_reward.filter(|_| reward_at_update) {
+            let reward = reward.without_autodiff();
+            if reward.dims() != [b] {
+                return Err(Error::Exploration {
+                    name,
+                    message: format!("intrinsic reward has shape {:?}, expected [{b}]", reward.dims()),
+                });
+            }
+            terms.intrinsic = terms.intrinsic.add(reward);
+        }
+        terms.auxiliary.extend(output.auxiliary_loss);
+        for (metric, value) in output.metrics {
+            terms.metrics.push((format!("{name}/{metric}"), value.detach().without_autodiff().reshape([1])));
+        }
+    }
+    Ok(terms)
+}
+
+/// The collection-time reward of `count` new observations, summed over the methods that
+/// [`Exploration::rewards_at_collection`], `[N]` (paper, Algorithm 1, lines 4-8).
+pub(crate) fn collection_rewards(
+    explorations: &mut [Box<dyn Exploration>],
+    input: &CollectionInput<'_>,
+    count: usize,
+) -> Result<Vec<f32>> {
+    let mut total = vec![0.0f32; count];
+    for exploration in explorations.iter_mut().filter(|e| e.rewards_at_collection()) {
+        let Some(reward) = exploration.collection_reward(input)? else { continue };
+        if reward.dims() != [count] {
+            return Err(Error::Exploration {
+                name: exploration.name().to_owned(),
+                message: format!("collection-time reward has shape {:?}, expected [{count}]", reward.dims()),
+            });
+        }
+        let values: Vec<f32> = reward.into_data().try_to_vec().expect("f32 rewards");
+        for (sum, value) in total.iter_mut().zip(values) {
+            *sum += value;
+        }
+    }
+    Ok(total)
 }
