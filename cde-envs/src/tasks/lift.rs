@@ -81,13 +81,16 @@ impl Task for Lift {
     fn build(&self, cfg: &ResolvedConfig) -> TaskWorld {
         let mut world = World::new(cfg.physics_dt_s(), cfg.solver_iterations);
         let room = world.add_body(RigidBodyBuilder::fixed());
-        let floor = Geometry::cuboid(2.0, 2.0, 0.01);
-        world.add_visual(
+        // The floor collides: a cube pushed or dropped off the table lands on it (as on
+        // robosuite's arena floor) instead of falling for the rest of the episode.
+        world.add_part(
             room,
-            Affine3A::from_translation(Vec3::new(0.0, 0.0, -0.01)),
-            &floor,
-            Paint::matte(0.35, 0.33, 0.30),
-            object_ids::FURNITURE,
+            Part::scene(
+                Geometry::cuboid(2.0, 2.0, 0.01),
+                Vec3::new(0.0, 0.0, -0.01),
+                Paint::matte(0.35, 0.33, 0.30),
+                object_ids::FURNITURE,
+            ),
         );
         let [hx, hy, hz] = TABLE_HALF_M;
         world.add_part(
@@ -326,5 +329,25 @@ impl ScriptedPolicy for LiftPolicy {
             Phase::Hold => hold(CLOSED),
         };
         Ok(action)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::EnvConfig;
+
+    #[test]
+    fn a_cube_off_the_table_lands_on_the_floor() {
+        let cfg = EnvConfig::default().resolve(&Lift.defaults()).unwrap();
+        let mut tw = Lift.build(&cfg);
+        let TaskObject::Cube { body, half_size_m, .. } = tw.object else { unreachable!("the Lift object is the cube") };
+        // Beside the table (its top is 0.8 m up), half a metre above the floor.
+        tw.world.bodies[body].set_translation(Vec3::new(0.75, 0.0, 0.5), true);
+        for _ in 0..300 {
+            tw.world.step();
+        }
+        let z = tw.world.bodies[body].translation().z;
+        assert!((z - half_size_m).abs() < 0.005, "the cube rests on the floor at z = {half_size_m}, got {z}");
     }
 }
