@@ -30,7 +30,7 @@ concept mask has fewer than 20 px in both renders are left blank.
 The kitchen XML has no wrist camera. The script mounts PSL's / robosuite's `eye_in_hand` on the
 kitchen arm by editing the loaded model spec (mujoco.MjSpec): a body `right_hand` on
 `panda0_link7` at (0, 0, 0.1065), quat (0.924, 0, 0, -0.383), holding the camera at (0.05, 0, 0),
-quat (0, 0.707108, 0.707108, 0), fovy 75 (spec section 3.7; the same lines as robosuite's Panda).
+quat (0, 0.707108, 0.707108, 0), fovy 75 (PSL's d4rl fork, `chain0.xml`; the same lines as robosuite's Panda).
 Lift uses robosuite's own `robot0_eye_in_hand`.
 
 Frame correspondence: the same joint angles. cde-envs reports the arm in the standard Panda
@@ -66,7 +66,7 @@ IOU_GOAL = 0.8
 # cde-envs' object ids (cde_envs::object_ids), for naming pixels in the report.
 CDE_ROBOT = 1
 
-# qpos addresses of the kitchen model (spec section 3.2).
+# qpos addresses of the kitchen model (Gymnasium-Robotics kitchen XML; the same indices as D4RL).
 KITCHEN_QPOS = {
     "microwave": [(22, 1.0)],
     # knob 4 (top burner) and its display slide, coupled knob = 174 * burner.

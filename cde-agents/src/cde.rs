@@ -1,8 +1,8 @@
 //! CDE's concept head and mask decoder, beside DrQ-v2 and in the same order: the head that turns
 //! encoder features into a positive embedding c+ (object present) and a negative one c- (object
 //! absent) per concept, the hard visibility gate p, the mix c = p·c+ + (1-p)·c-, and the decoder
-//! that reconstructs the concept's mask from c+ alone (paper §"Concept-Driven Exploration",
-//! spec §2–3).
+//! that reconstructs the concept's mask from c+ alone (paper §"Concept-Driven Exploration"; the
+//! head after CEM, mateoespinosa/cem `cem/models/cem.py`).
 
 use burn::module::Module;
 use burn::nn::Linear;

@@ -6,9 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-/// Which agent to build: the paper's baselines (§4 of the spec), CDE, and the rows of the
-/// ablation table (Tbl. "Ablation studies": PE positive embedding, NE negative embedding,
-/// RR reconstruction reward, PR pixel reward).
+/// Which agent to build: the paper's baselines (RGB = DrQ-v2, RGBM, and DRND after yk7333/DRND), CDE,
+/// and the rows of the ablation table (Tbl. "Ablation studies": PE positive embedding, NE negative
+/// embedding, RR reconstruction reward, PR pixel reward).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
@@ -151,8 +151,9 @@ pub enum GateSource {
     /// `obs_masks`): training, [PAPER].
     Given,
     /// `clean`: counts the ground-truth mask (the replay's `obs_clean_counts`), so that i.i.d.
-    /// noise, which sets ~q·H·W pixels of every noisy mask, does not hold the gate open (spec §5,
-    /// `p_from = clean`). Needs the env's ground truth: training, or evaluation in simulation.
+    /// noise, which sets ~q·H·W pixels of every noisy mask, does not hold the gate open
+    /// ([ASSUMPTION]: the paper does not say which mask gates its noisy-mask runs). Needs the env's
+    /// ground truth: training, or evaluation in simulation.
     Clean,
     /// `predicted`: counts the decoder's own mask, sigmoid(decoder(c+)) > `mask_threshold`:
     /// deployment, [PAPER]; needs no mask at all.
@@ -176,7 +177,7 @@ impl std::fmt::Display for GateSource {
     }
 }
 
-/// Which layers turn the encoder's features into c+ and c- (spec §3.1).
+/// Which layers turn the encoder's features into c+ and c- ([ASSUMPTION]: the paper gives no layout).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ConceptHeadKind {
@@ -186,7 +187,8 @@ pub enum ConceptHeadKind {
     Trunk,
 }
 
-/// What the actor and critic read in a CDE variant (spec §3.1, open item 2).
+/// What the actor and critic read in a CDE variant ([ASSUMPTION]: the paper does not say whether c
+/// replaces the trunk output or joins it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ConceptInput {
@@ -203,8 +205,8 @@ pub enum IntrinsicTiming {
     /// `collect`: after each env step, on the new observation o_{t+1} (no augmentation, the
     /// current networks, the given mask of o_{t+1}), stored with the transition, so the n-step
     /// return sums r_env + r_int per step ([`crate::Agent::collection_rewards`]). [PAPER]
-    /// Algorithm 1, lines 4-9; the spec's "added at collection time" for RGBM's pixel reward and
-    /// DRND's rollout-time bonus.
+    /// Algorithm 1, lines 4-9; for RGBM's pixel reward an [ASSUMPTION] (the paper does not say);
+    /// DRND's bonus as its rollouts compute it (yk7333/DRND `online/train.py`).
     Collect,
     /// `update`: on each sampled replay batch, inside [`crate::Agent::update`], on the augmented
     /// frame the method's `reward_frame` names, added once to the n-step return. Kept as an
@@ -245,7 +247,8 @@ pub enum DrndInput {
     Stack,
 }
 
-/// The concept head, mask decoder and reconstruction reward of the CDE variants (spec §2–3).
+/// The concept head, mask decoder and reconstruction reward of the CDE variants (paper
+/// §"Concept-Driven Exploration"; the head after CEM, mateoespinosa/cem `cem/models/cem.py`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CdeConfig {
@@ -254,7 +257,7 @@ pub struct CdeConfig {
     /// β, weight of L_recons. [ASSUMPTION] 1.0.
     pub beta: f64,
     /// γ of the intrinsic reward γ·clip(L_recons, 0, 1) (`gamma_int`). [ASSUMPTION] 0.5, the
-    /// middle of the spec's 0.1–1.0 range.
+    /// middle of 0.1–1.0: the paper gives no value.
     pub gamma: f64,
     /// ε, the pixel count from which a concept counts as visible (p = 1), whichever mask the gate
     /// counts. The run's only gate threshold. [PAPER] 20 (`cde_core::PAPER_VISIBILITY_THRESHOLD_PX`).
@@ -310,15 +313,16 @@ impl Default for CdeConfig {
     }
 }
 
-/// The pixel-count shaping reward of RGBM and of the PR ablation rows (spec §4.2).
+/// The pixel-count shaping reward of RGBM and of the PR ablation rows ([PAPER]; its normalisation
+/// and coefficient are an [ASSUMPTION]: the paper gives no exact form).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PixelRewardConfig {
     /// k in r = k·(#mask pixels)/(H·W), averaged over concepts, so r <= k. [ASSUMPTION] 1.0.
     pub coef: f64,
     /// Frame whose mask is counted with `intrinsic_timing = update`. [ASSUMPTION] `next-obs`.
-    /// With `collect` (the default) the unshifted given mask of o_{t+1} is counted, as the spec's
-    /// collection-time shaping says.
+    /// With `collect` (the default) the unshifted given mask of o_{t+1} is counted, at collection
+    /// time like CDE's r_int in the paper's Algorithm 1 ([ASSUMPTION] for RGBM).
     pub frame: RewardFrame,
 }
 
@@ -328,8 +332,8 @@ impl Default for PixelRewardConfig {
     }
 }
 
-/// Distributional Random Network Distillation (spec §4.3, yk7333/DRND at HEAD, adapted to
-/// DrQ-v2 as the spec proposes).
+/// Distributional Random Network Distillation (yk7333/DRND at HEAD, `online/agents.py`,
+/// `online/model.py`), adapted to DrQ-v2 ([ASSUMPTION]: the paper does not say how it ported DRND).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DrndConfig {
@@ -350,8 +354,8 @@ pub struct DrndConfig {
     /// Frames the networks see. [ASSUMPTION] `last-frame`.
     pub input: DrndInput,
     /// Frame the predictor is trained on (and, with `intrinsic_timing = update`, the bonus
-    /// computed on). [ASSUMPTION, spec §4.3] `next-obs`. With `collect` the bonus is that of
-    /// o_{t+1} without augmentation, as DRND's rollouts compute it.
+    /// computed on). [ASSUMPTION] `next-obs`: the paper's DRND port is unknown. With `collect` the
+    /// bonus is that of o_{t+1} without augmentation, as DRND's rollouts compute it.
     pub reward_frame: RewardFrame,
 }
 
@@ -416,8 +420,8 @@ pub struct AgentConfig {
     pub update_every_steps: u64,
     /// Agent steps of uniform random actions at the start of training. [SRC drqv2] 2000.
     pub num_expl_steps: u64,
-    /// Exploration std as a DrQ-v2 schedule string over agent steps. [ASSUMPTION, spec §1.8]
-    /// `linear(1.0,0.1,100000)` (DrQ-v2's easy-task schedule).
+    /// Exploration std as a DrQ-v2 schedule string over agent steps. [ASSUMPTION] (the paper names
+    /// none) `linear(1.0,0.1,100000)` (DrQ-v2's easy-task schedule, `cfgs/task/easy.yaml`).
     pub stddev_schedule: String,
     /// Clip of the exploration noise in the actor and target updates. [SRC drqv2] 0.3.
     pub stddev_clip: f64,

@@ -1,7 +1,7 @@
 //! DrQ-v2's networks and losses, in the order of `facebookresearch/drqv2:drqv2.py`: `Encoder`,
-//! `Actor`, `Critic`, then the truncated-normal sample, the TD target and the two losses
-//! (spec §1.3–1.5). The update itself, which the CDE variants extend, is
-//! [`crate::Agent::update`]. The random shift is applied by the replay buffer when it samples
+//! `Actor`, `Critic`, then the truncated-normal sample (`utils.py` `TruncatedNormal`), the TD target
+//! and the two losses (`update_critic`, `update_actor`). The update itself, which the CDE variants
+//! extend, is [`crate::Agent::update`]. The random shift is applied by the replay buffer when it samples
 //! (cde-core), so frames reach the agent already augmented.
 
 use burn::module::Module;
@@ -262,7 +262,7 @@ pub fn sample_action(mu: Tensor<2>, std: f64, clip: Option<f64>, standard_normal
 
 /// The critic's regression target `y = r + discount * min(Q1', Q2')`, with `r` the n-step return
 /// (plus intrinsic rewards) and `discount` the product of γ and the per-step discounts, both as
-/// the replay computes them (spec §1.6).
+/// the replay computes them (drqv2 `replay_buffer.py`).
 ///
 /// # Shapes
 /// - all inputs and the output: `[B, 1]`
@@ -346,7 +346,7 @@ mod tests {
     fn td_target_uses_the_smaller_target_q() {
         let device = Device::flex();
         // A 3-step sample with gamma 0.99 and rewards 1, 0, 2: the replay gives
-        // R = 1 + 0.99 * 0 + 0.99^2 * 2 and D = 0.99^3 (spec §1.6).
+        // R = 1 + 0.99 * 0 + 0.99^2 * 2 and D = 0.99^3 (drqv2 `replay_buffer.py`).
         let gamma = 0.99f64;
         let reward = 1.0 + gamma * 0.0 + gamma * gamma * 2.0;
         let discount = gamma.powi(3);

@@ -1,4 +1,4 @@
-//! DrQ-v2's `weight_init` (spec §1.3): orthogonal weights (gain 1 for Linear, sqrt(2) for Conv2d
+//! DrQ-v2's `weight_init` (drqv2 `utils.py`): orthogonal weights (gain 1 for Linear, sqrt(2) for Conv2d
 //! and ConvTranspose2d), zero biases, LayerNorm at (1, 0, eps 1e-5).
 //!
 //! The weights are drawn on the CPU from the agent's seeded ChaCha stream and orthogonalised here

@@ -88,7 +88,7 @@ pub struct RunConfig {
     #[serde(default = "defaults::device")]
     pub device: DeviceKind,
     /// Env frames to train for (default 3e5: the paper's run length, taken as frames with
-    /// `action_repeat` 1, spec section 1.8).
+    /// `action_repeat` 1; an assumption, the paper does not say frames or agent steps).
     #[serde(default = "defaults::num_train_frames", deserialize_with = "count")]
     pub num_train_frames: u64,
     /// Frames of uniform-random acting before updates start (default 2000 = DrQ-v2's 4000 frames at
@@ -132,7 +132,7 @@ pub struct RunConfig {
     pub batch_size: usize,
     /// Where the agent's masks come from, a [`MaskSpec`]: `gt`, `noise:q`, `noise:accuracy=a`,
     /// `vlm`, `vlm:TASK` or `external:CMD` (default `gt`: the paper's VLM is replaced by the
-    /// renderer's ids, spec section 3.4).
+    /// renderer's ids; an assumption, the paper's mask pipeline is not public).
     #[serde(default = "defaults::mask_source")]
     pub mask_source: MaskSpec,
     /// Frames between checkpoints (default 10 000, as `eval_every_frames`; an assumption: a

@@ -1,5 +1,5 @@
 //! DrQ-v2's `FrameStack`: the agent sees the last `k` frames, and on reset the first frame fills
-//! every slot (spec/algorithms.md section 1.1).
+//! every slot (`drqv2:dmc.py` `FrameStackWrapper`).
 //!
 //! The replay buffer does not keep stacks (it stores each frame once and rebuilds stacks when it
 //! samples, see [`ReplayBuffer`](crate::ReplayBuffer)); this type is what the acting side uses, and

@@ -1,8 +1,8 @@
 //! DrQ-v2's schedules: a value that changes with the agent step, written as a short string in a
 //! config (`"0.2"`, `"linear(1.0,0.1,100000)"`, `"step_linear(1.0,0.5,1000,0.1,5000)"`).
 //!
-//! Parsing and evaluation follow `drqv2:utils.py::schedule` (spec/algorithms.md section 1.4): the
-//! argument is the **agent step** (`global_step`), not the frame count. The one deliberate
+//! Parsing and evaluation follow `drqv2:utils.py::schedule`: the argument is the **agent step**
+//! (`global_step` in `drqv2:train.py`), not the frame count. The one deliberate
 //! difference: DrQ-v2's regular expressions accept trailing text and a zero duration (which
 //! divides by zero); here both are errors that quote the input.
 

@@ -13,9 +13,10 @@ pub struct TaskSpec {
     /// Concept object names, one mask each: what the paper's LLM step returns for this task.
     pub concepts: &'static [&'static str],
     /// Agent steps per episode before truncation (kitchen 280: Gymnasium-Robotics registration;
-    /// Lift 250: an assumption, robosuite's horizon is unspecified for CDE, spec section 5).
+    /// Lift 250: an assumption, the paper gives no horizon; robosuite's default is 1000, PSL's 500).
     pub episode_steps: u32,
-    /// Env steps per agent step (1 for the kitchen and robosuite, spec section 6).
+    /// Env steps per agent step (1 for the kitchen and robosuite, as in PSL's configs,
+    /// mihdalal/planseqlearn `cfgs/task/kitchen.yaml`, `cfgs/task/robosuite.yaml`).
     pub action_repeat: u32,
     /// Action components: `(dx, dy, dz, gripper)`.
     pub action_dim: usize,

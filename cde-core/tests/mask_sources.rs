@@ -62,7 +62,7 @@ fn accuracy_and_flip_probability_are_two_names_for_one_setting() {
 
 #[test]
 fn iid_noise_saturates_a_gate_that_counts_the_noisy_mask() {
-    // Spec section 5: at q >= 0.25 about 1764 of 7056 pixels are set even with the object out of
+    // Binomial(7056, q): at q >= 0.25 about 1764 of 7056 pixels are set even with the object out of
     // view, so p = 1[count >= 20] computed on the noisy mask is always 1.
     // A fast pan carries the knob out of view in many episodes.
     let scene = SyntheticScene { max_pan_px_per_frame: 8.0, ..SyntheticScene::for_task("knob").unwrap() };

@@ -11,7 +11,8 @@ use crate::error::{Error, Result};
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Burner {
-    /// Knob 4, `top burner` (PSL/RAPS naming; spec section 4.2): goal -0.92 rad.
+    /// Knob 4, `top burner` (PSL/RAPS naming, planseqlearn `kitchen_custom_envs.py`): goal -0.92 rad
+    /// [D4RL OBS_ELEMENT_GOALS].
     #[default]
     Top,
     /// Knob 2, `bottom burner` (the D4RL alternative): goal -0.88 rad.
@@ -22,7 +23,8 @@ pub enum Burner {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RewardMode {
-    /// 1 on every step whose state passes the success test (PSL's kitchen fork, spec section 3.5).
+    /// 1 on every step whose state passes the success test (PSL's d4rl kitchen fork,
+    /// `d4rl/kitchen/kitchen_envs.py`).
     #[default]
     PerStep,
     /// 1 on the first successful step of the episode only (D4RL / Gymnasium one-shot bonus).
@@ -84,7 +86,7 @@ impl WorkspaceBox {
     }
 }
 
-/// The wrist camera (spec section 3.7: robosuite/PSL `eye_in_hand`).
+/// The wrist camera (robosuite/PSL `eye_in_hand` [RS14 robot.xml, PSL's kitchen `chain0.xml`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
@@ -145,8 +147,8 @@ impl Default for ArmConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
-    /// Agent step (control period, s). `None`: kitchen 0.08 (frame_skip 40 x 2 ms, spec 3.6),
-    /// Lift 0.05 (robosuite control_freq 20, spec 5).
+    /// Agent step (control period, s). `None`: kitchen 0.08 (frame_skip 40 x 2 ms [RPL-env,
+    /// GR-franka]), Lift 0.05 (robosuite control_freq 20 [RS14 base.py]).
     pub control_period_s: Option<f32>,
     /// Physics steps per control period. `None`: 8 for the kitchen, 5 for Lift, i.e. a 10 ms
     /// physics step. Each physics step runs `solver_iterations` Rapier substeps.
@@ -157,16 +159,17 @@ pub struct EnvConfig {
     /// physics is 1.8x slower for no gain in the tests.
     pub solver_iterations: usize,
     /// Largest end-effector displacement per step (m) for an action component of 1. `None`:
-    /// kitchen 0.03 (spec 3.6: 0.02-0.03 m at 12.5 Hz), Lift 0.03 (robosuite's OSC_POSITION
-    /// moves 0.05, spec 5; measured: at 0.05 the scripted Lift grasp loses the cube on 1 of 20
-    /// seeds, see `LIFT_MAX_DISPLACEMENT_M` in `tasks/lift.rs`).
+    /// kitchen 0.03 (ASSUMPTION: the kitchen sources' per-step speed is unknown), Lift 0.03
+    /// (robosuite's OSC_POSITION moves 0.05 [RS14 osc_position.json]; measured: at 0.05 the
+    /// scripted Lift grasp loses the cube on 1 of 20 seeds, see `LIFT_MAX_DISPLACEMENT_M` in
+    /// `tasks/lift.rs`).
     pub max_displacement_m: Option<f32>,
     /// The end-effector target is kept this close to the measured end-effector (m), so a blocked
     /// arm does not wind up a target far away. `None`: twice `max_displacement_m`.
     pub target_leash_m: Option<f32>,
     /// Box the end-effector target is clamped to. `None`: kitchen PSL box (-0.9, 0, 1.5) ..
-    /// (0.7, 1.5, 3.25) (spec 3.6); Lift (-0.35, -0.35, 0.81) .. (0.35, 0.35, 1.25) (ASSUMPTION:
-    /// the table top plus 45 cm of headroom).
+    /// (0.7, 1.5, 3.25) (PSL's d4rl fork, `kitchen_multitask_v0.py`); Lift (-0.35, -0.35, 0.81) ..
+    /// (0.35, 0.35, 1.25) (ASSUMPTION: the table top plus 45 cm of headroom).
     pub workspace: Option<WorkspaceBox>,
     /// Reward payment (per step in success, or once).
     pub reward: RewardMode,
@@ -185,8 +188,8 @@ pub struct EnvConfig {
     /// empty masks of the camera size (for state-only tests and benchmarks).
     pub render: bool,
     /// Standard deviation of the Gaussian noise on the initial arm joint angles (rad); robosuite's
-    /// default 0.02 (spec 5). ASSUMPTION for the kitchen, which resets deterministically in the
-    /// references (spec 3.4): the same noise, so that seeds differ.
+    /// default 0.02 [RS-panda]. ASSUMPTION for the kitchen, which resets deterministically in the
+    /// references [RPL-env, GR-kitchen]: the same noise, so that seeds differ.
     pub joint_noise_rad: f32,
     /// The reset hand orientation, pitched down about world `x` from the kitchen's init_qpos
     /// orientation (degrees) at the same tool point; the controller then holds it. `None`: 35 for

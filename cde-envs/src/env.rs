@@ -487,8 +487,8 @@ mod tests {
 
     #[test]
     fn the_wrist_camera_sits_where_the_kitchen_puts_eye_in_hand() {
-        // Spec 3.7 (derived from the kitchen XML at init_qpos): camera at (-0.441, 0.013, 2.069),
-        // optical axis (0.073, 0.996, 0.052), image up ~ world +z.
+        // Derived from the kitchen XML with PSL's `eye_in_hand` at init_qpos: camera at
+        // (-0.441, 0.013, 2.069), optical axis (0.073, 0.996, 0.052), image up ~ world +z.
         let cfg = EnvConfig {
             joint_noise_rad: 0.0,
             ..EnvConfig::without_render()

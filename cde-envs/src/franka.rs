@@ -4,9 +4,10 @@
 //!
 //! Why a multibody: joints cannot drift apart under contact (doors and knobs push back on the
 //! hand), larger physics steps stay stable, and Rapier's own guide recommends reduced coordinates
-//! for robots. The base is a fixed body (a kinematic multibody root cannot be driven; spec
-//! ecosystem 2.4). Gravity is switched off on the arm's links, as the real Panda's controller
-//! compensates gravity; payloads (the cube) still weigh on the servos.
+//! for robots. The base is a fixed body (a kinematic multibody root cannot be driven: rapier3d
+//! 0.36 `multibody.rs`, `update_rigid_bodies_internal`). Gravity is switched off on the arm's
+//! links, as the real Panda's controller compensates gravity; payloads (the cube) still weigh on
+//! the servos.
 
 use glam::{Affine3A, DAffine3, DQuat, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;

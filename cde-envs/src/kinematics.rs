@@ -2,7 +2,7 @@
 //! inverse kinematics solver, all in `f64` and independent of the physics engine.
 //!
 //! The chain is the standard Panda in modified Denavit-Hartenberg form (Craig), the same frames the
-//! robosuite MJCF uses (spec section 2, [MDH]). Link `i`'s frame sits on joint `i` with its `z` axis
+//! robosuite MJCF uses ([MDH], [RS14 robot.xml]). Link `i`'s frame sits on joint `i` with its `z` axis
 //! the rotation axis, so the physics multibody (built in `franka.rs` from the same table) and this
 //! module agree link by link; a unit test of the env checks that they do.
 
@@ -347,7 +347,7 @@ mod tests {
 
     #[test]
     fn robosuite_init_pose_matches_the_spec() {
-        // Spec section 5: init grip_site ~ (-0.103, 0, 1.011) for the robosuite init qpos.
+        // Derived [RS-panda, RS14 robot.xml]: init grip_site ~ (-0.103, 0, 1.011) for the robosuite init qpos.
         let q = [
             0.0,
             std::f64::consts::PI / 16.0,

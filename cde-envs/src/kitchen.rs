@@ -1,7 +1,7 @@
 //! The Franka Kitchen scene shared by the microwave, knob, switch and cabinet tasks.
 //!
-//! Positions, joint ranges and joint dynamics follow spec sections 3.1-3.3 (Gymnasium-Robotics /
-//! relay-policy-learning kitchen XML, world `z` up, robot base at (0, 0, 1.8) turned +90 degrees so
+//! Positions, joint ranges and joint dynamics follow the Gymnasium-Robotics / relay-policy-learning
+//! kitchen XML [GR-xml, RPL-assets] (world `z` up, robot base at (0, 0, 1.8) turned +90 degrees so
 //! that the robot looks along world `+y` at the appliances). The STL visual meshes are replaced by
 //! the primitives of the collision model. Kitchen parts collide with the robot but never with each
 //! other (`contype=0 conaffinity=1`).
@@ -31,7 +31,7 @@ pub const KITCHEN_TCP_OFFSET_M: f64 = 0.210 - crate::kinematics::FLANGE_M;
 
 /// The kitchen `init_qpos` in the standard Panda convention used by [`crate::kinematics`]: the
 /// kitchen chain's joint-6 zero is 90 degrees off and its link 7 is turned +45 degrees, which puts
-/// the same hand pose at `q6 + pi/2`, `q7 + pi/4` (spec section 2, derived). Joint 2 is clamped into
+/// the same hand pose at `q6 + pi/2`, `q7 + pi/4` (derived [RPL-franka chain0]). Joint 2 is clamped into
 /// the standard limit (the XML value lies 5 mrad past it).
 pub fn kitchen_init_q_standard() -> [f64; 7] {
     let mut q = KITCHEN_INIT_QPOS;
@@ -46,7 +46,7 @@ pub fn robot_base() -> DAffine3 {
         * DAffine3::from_rotation_z(ROBOT_BASE_YAW_RAD)
 }
 
-// ---- Microwave [RPL-assets microwave_chain, GR-xml; spec 3.1-3.3, 4.1] ----
+// ---- Microwave [RPL-assets microwave_chain, GR-xml] ----
 /// Door hinge (world, m).
 pub const MICROWAVE_HINGE_M: [f32; 3] = [-1.128, 0.455, 1.792];
 /// Microwave yaw (rad): the door's closed plane is turned 0.3 rad about `z`.
@@ -60,7 +60,7 @@ const MICROWAVE_FRICTION: f32 = 2.0;
 const MICROWAVE_ARMATURE: f32 = 0.01;
 const MICROWAVE_DOOR_MASS_KG: f32 = 1.0;
 
-// ---- Knobs [RPL-assets oven_chain; spec 3.1-3.3, 4.2] ----
+// ---- Knobs [RPL-assets oven_chain, GR-xml] ----
 /// Knob body centres on the stove front (world, m): knob 4 (top burner) and knob 2 (bottom).
 pub const KNOB_TOP_M: [f32; 3] = [-0.256, 0.678, 2.340];
 /// Knob 2 (bottom burner).
@@ -77,7 +77,7 @@ const KNOB_MASS_KG: f32 = 0.01;
 /// Horizontal spacing to knobs 1 and 3 (ASSUMPTION, m).
 const KNOB_COLUMN_SPACING_M: f32 = 0.114;
 
-// ---- Light switch [RPL-assets; spec 3.2-3.3, 4.3] ----
+// ---- Light switch [RPL-assets, GR-xml] ----
 /// Vertical pivot of the lever (world, m).
 pub const SWITCH_PIVOT_M: [f32; 3] = [-0.400, 0.691, 2.28];
 /// Lever capsule centre from the pivot (m).
@@ -95,7 +95,7 @@ const SWITCH_FRICTION: f32 = 1.0;
 const SWITCH_ARMATURE: f32 = 0.001;
 const SWITCH_MASS_KG: f32 = 0.05;
 
-// ---- Slide cabinet [RPL-assets slidecabinet; spec 3.1-3.3, 4.4] ----
+// ---- Slide cabinet [RPL-assets slidecabinet, GR-xml] ----
 /// Sliding door body (world, m).
 pub const SLIDE_DOOR_M: [f32; 3] = [0.075, 0.730, 2.60];
 /// Door panel half-extents (m).

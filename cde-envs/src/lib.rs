@@ -2,11 +2,11 @@
 //! and robosuite's Lift, with a Franka Panda under end-effector position control and a wrist
 //! camera drawn by `cde-render`.
 //!
-//! `cde-envs` owns the physics scenes (built from the numbers in the spec, with sources), the arm
-//! model and its controller, reset distributions, sparse success tests, scene snapshots for the
-//! renderer and the scripted reference policies. It never trains anything and never decides which
-//! masks an agent is given: observations carry the ground-truth masks, and a
-//! [`cde_core::MaskSource`] downstream degrades them.
+//! `cde-envs` owns the physics scenes (built from the numbers of public sources, listed under
+//! Sources below), the arm model and its controller, reset distributions, sparse success tests,
+//! scene snapshots for the renderer and the scripted reference policies. It never trains anything
+//! and never decides which masks an agent is given: observations carry the ground-truth masks, and
+//! a [`cde_core::MaskSource`] downstream degrades them.
 //!
 //! Principal types: [`TaskEnv`] (one env, a [`cde_core::Env`]), built by [`make_env`];
 //! [`BatchEnv`] (a [`cde_core::VecEnv`] stepping N envs on rayon and rendering them in one batch),
@@ -47,8 +47,28 @@
 //! the slide door weigh 1 kg; the kettle and the burner/light display followers are left out; the
 //! STL meshes are replaced by the collision primitives.
 //! The concept masks follow the concept names of `cde_core::TaskSpec`: the microwave and cabinet
-//! masks cover the handle (bar and standoffs) only, not the whole door body the spec's SEAR-style
-//! body masks would (`TaskEnv::concept_object_ids` lists the ids behind each mask).
+//! masks cover the handle (bar and standoffs) only, not the whole door body a SEAR-style body mask
+//! (sear-rl/sear-rl) would (`TaskEnv::concept_object_ids` lists the ids behind each mask).
+//!
+//! # Sources
+//!
+//! The bracket tags in this crate's docs name public files:
+//!
+//! - `RPL-env`, `RPL-assets`, `RPL-franka`: google-research/relay-policy-learning,
+//!   `adept_envs/adept_envs/franka/kitchen_multitask_v0.py`,
+//!   `adept_models/kitchen/assets/*_chain.xml`, `third_party/franka/assets/chain0.xml`.
+//! - `GR-xml`, `GR-kitchen`, `GR-franka`: Farama-Foundation/Gymnasium-Robotics,
+//!   `gymnasium_robotics/envs/assets/kitchen_franka/` (XML), `envs/franka_kitchen/kitchen_env.py`
+//!   and `franka_env.py`.
+//! - `D4RL`: Farama-Foundation/D4RL `d4rl/kitchen/kitchen_envs.py` (`OBS_ELEMENT_GOALS`,
+//!   `BONUS_THRESH`). PSL's d4rl fork (mihdalal/d4rl, branch `psl_release`, RAPS lineage) has the
+//!   same file, and its end-effector mode and wrist camera in `kitchen_multitask_v0.py` and
+//!   `chain0.xml`.
+//! - PSL: mihdalal/planseqlearn (`kitchen_dm_env.py`, `kitchen_custom_envs.py`, `cfgs/task/*.yaml`).
+//! - `RS-lift`, `RS-panda`: ARISE-Initiative/robosuite `environments/manipulation/lift.py`,
+//!   `models/robots/manipulators/panda_robot.py`; `RS14`: robosuite v1.4.0 (PSL's fork
+//!   mihdalal/robosuite, branch `psl_release`), e.g. `models/assets/robots/panda/robot.xml`.
+//! - `MDH`: the Panda's modified-DH table and limits (frankaemika.github.io/docs/control_parameters.html).
 //!
 //! # Example
 //!

@@ -77,7 +77,7 @@ impl MeshTable {
 
 /// The wrist camera's pose: `eye_in_hand` sits `offset_in_hand_m` from the hand frame and looks
 /// along the hand's approach axis (`+z`), image right = hand `+y`, image up = hand `+x`
-/// (MuJoCo quat (0, 0.707, 0.707, 0) in the hand body; spec 3.7).
+/// (MuJoCo quat (0, 0.707, 0.707, 0) in the hand body [RS14 robot.xml, PSL's kitchen `chain0.xml`]).
 pub fn wrist_camera_pose(link7: &Affine3A, camera: &CameraConfig) -> Affine3A {
     let hand = *link7 * link7_from_hand().as_affine3a_f32();
     let camera_in_hand = Affine3A::from_mat3_translation(

@@ -7,7 +7,7 @@ use glam::{Affine3A, Quat, Vec3};
 use rapier3d::prelude::*;
 
 /// Collision groups: the robot touches the scene and the cube; scene parts never touch each other
-/// (kitchen geoms have `contype=0 conaffinity=1`, spec section 3.2); the cube touches both.
+/// (kitchen geoms have `contype=0 conaffinity=1` [RPL-assets, GR-xml]); the cube touches both.
 pub(crate) mod groups {
     use rapier3d::prelude::{Group, InteractionGroups, InteractionTestMode};
 

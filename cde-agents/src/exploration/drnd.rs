@@ -1,7 +1,8 @@
-//! Distributional Random Network Distillation (yk7333/DRND; spec §4.3), adapted to DrQ-v2's
-//! replay batches as the spec proposes: N frozen random targets and one predictor on the
-//! per-pixel-normalised newest frame, the two-term bonus, a predictor loss on a random fraction of
-//! the batch, and the bonus divided by a running std of bonuses (URLB's RMS).
+//! Distributional Random Network Distillation (yk7333/DRND `online/agents.py`, `online/model.py`),
+//! adapted to DrQ-v2's replay batches ([ASSUMPTION]: the paper's port is unknown): N frozen random
+//! targets and one predictor on the per-pixel-normalised newest frame, the two-term bonus, a
+//! predictor loss on a random fraction of the batch, and the bonus divided by a running std of
+//! bonuses (URLB's RMS).
 //!
 //! The predictor and both running statistics (per-pixel input, bonus) are updated on replay
 //! batches, whose samples are decorrelated. By default the reward itself is paid at collection

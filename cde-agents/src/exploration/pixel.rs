@@ -1,8 +1,9 @@
 //! RGBM's shaping reward (PR in the ablation table): r = k·(#mask pixels)/(H·W), averaged over
-//! concepts, from the given masks of the newest frame (spec §4.2). It rewards a visible target
-//! object, and with noisy masks it rewards the noise: the weakness the paper reports. By default
-//! it is paid at collection time, on the unshifted given masks of o_{t+1} (spec: "added at
-//! collection time"); with `intrinsic_timing = update`, on the sampled batch's `frame`.
+//! concepts, from the given masks of the newest frame ([ASSUMPTION]: the paper gives no exact form).
+//! It rewards a visible target object, and with noisy masks it rewards the noise: the weakness the
+//! paper reports. By default it is paid at collection time, on the unshifted given masks of
+//! o_{t+1} ([ASSUMPTION], as CDE's r_int in the paper's Algorithm 1); with
+//! `intrinsic_timing = update`, on the sampled batch's `frame`.
 
 use burn::tensor::{Tensor, TensorData};
 

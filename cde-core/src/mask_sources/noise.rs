@@ -19,8 +19,8 @@ use super::{check_frame, mix_seed};
 /// printed by [`describe`](MaskSource::describe) and logged when the source is built, so a run's
 /// log says which reading produced it. With 84x84 masks the number of flipped pixels is
 /// Binomial(7056, q); at `q >= 0.25` about 1764 pixels are set even when the object is out of
-/// view, so a visibility gate counting this mask is almost always open (spec section 5; the
-/// agent's `cde.gate_source_train = "clean"` counts the ground truth instead).
+/// view, so a visibility gate counting this mask is almost always open (the agent's
+/// `cde.gate_source_train = "clean"` counts the ground truth instead).
 ///
 /// `q = 0` is the identity; `q = 1` inverts every pixel. Noise is seeded: the stream restarts from
 /// `(seed, episode_seed)` at every [`reset`](MaskSource::reset), so an episode's masks are

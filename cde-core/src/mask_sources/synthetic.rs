@@ -60,7 +60,8 @@ impl ScenePart {
     }
 }
 
-/// A synthetic stand-in for one task's wrist-camera view, sized after the spec's geometry at the
+/// A synthetic stand-in for one task's wrist-camera view, sized after the kitchen geometry
+/// (Gymnasium-Robotics kitchen XML seen from PSL's `eye_in_hand` camera, fovy 75; derived) at the
 /// initial 0.5-0.7 m camera distance (84 px span about 0.9 m there, so ~90 px per metre).
 ///
 /// Motion per episode: the target starts within 20 px of the image centre, drifts at a constant

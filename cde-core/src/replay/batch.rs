@@ -3,12 +3,12 @@
 use std::fmt;
 
 /// DrQ-v2's `RandomShiftsAug(pad=4)`: each side is replicate-padded by 4 pixels and an
-/// `H x W` window is cut at an offset drawn from `0..=8` in x and y (spec/algorithms.md 1.2).
+/// `H x W` window is cut at an offset drawn from `0..=8` in x and y (drqv2 `drqv2.py`).
 pub const RANDOM_SHIFT_PAD: usize = 4;
 
 /// One sampled minibatch, all buffers row-major, ready to become tensors.
 ///
-/// Sample `b` of the batch is the n-step transition DrQ-v2 samples (spec/algorithms.md 1.6): an
+/// Sample `b` of the batch is the n-step transition DrQ-v2 samples (drqv2 `replay_buffer.py`): an
 /// episode drawn uniformly, `idx` drawn uniformly in `1..=T - nstep + 1`, `obs` the frame stack
 /// after step `idx - 1`, `action` the action of step `idx`, `next_obs` the stack after step
 /// `idx + nstep - 1`.

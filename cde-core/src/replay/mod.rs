@@ -301,11 +301,11 @@ pub struct LoadReport {
 /// `replay_buffer.py` stores it (zero action, rewards 0, discount 1). A step takes
 /// [`ReplaySpec::bytes_per_step`] bytes: 22 136 at 84x84 with one concept.
 ///
-/// **Sampling** follows spec/algorithms.md section 1.6 exactly (see [`Batch`]); episodes shorter
+/// **Sampling** follows DrQ-v2's `replay_buffer.py` exactly (see [`Batch`]); episodes shorter
 /// than `nstep` are kept but never sampled, and, as in DrQ-v2, the last `nstep - 1` actions of an
-/// episode only enter batches inside the n-step sums of earlier samples. The random shift of
-/// section 1.2 is an integer crop of the replicate-padded frame on the u8 data, applied with the
-/// same offset to that sample's masks.
+/// episode only enter batches inside the n-step sums of earlier samples. The random shift
+/// (`RandomShiftsAug`, `drqv2.py`) is an integer crop of the replicate-padded frame on the u8 data,
+/// applied with the same offset to that sample's masks.
 ///
 /// **Persistence.** With a run directory ([`ReplayBuffer::open`]), every finished episode is
 /// written to `{run_dir}/replay/episode_{index:06}_{steps}.bin` (temporary name, fsync, rename)

@@ -1,6 +1,7 @@
 //! Knob: turn a burner knob to -0.92 rad (top burner, band (-1.22, -0.62)) or -0.88 rad (bottom
-//! burner, band (-1.18, -0.58)) [spec 4.2]. The knob turns about world `-y`; its grip bar is
-//! vertical at 0 (ASSUMPTION) and its upper end swings towards world `+x` as the knob opens.
+//! burner, band (-1.18, -0.58)) [D4RL OBS_ELEMENT_GOALS; bands derived with RPL-assets' 1/174
+//! burner coupling]. The knob turns about world `-y`; its grip bar is vertical at 0 (ASSUMPTION)
+//! and its upper end swings towards world `+x` as the knob opens.
 //!
 //! Scripted solve: with the fingers closed into a paddle, push the bar sideways until the knob is
 //! past the goal, then back off. The 20 cm wide hand must stay clear of the light-switch lever

@@ -1,5 +1,5 @@
 //! Lift (robosuite): grasp the cube on the table and raise its centre above 0.84 m, 4 cm above the
-//! table top (spec 5). Table top at 0.8 m; cube half-size U[0.020, 0.022] m, placed within +-3 cm
+//! table top [RS-lift _check_success]. Table top at 0.8 m; cube half-size U[0.020, 0.022] m, placed within +-3 cm
 //! of the table centre with a uniform random yaw, 1 cm above the top (it drops on reset).
 //!
 //! Scripted solve: above the cube with the gripper open, down to the cube's centre, close, lift
@@ -45,7 +45,7 @@ const CUBE_FRICTION: f32 = 1.0;
 /// Success: cube centre above the table top by this much (m) [RS-lift _check_success].
 const SUCCESS_LIFT_M: f32 = 0.04;
 /// Largest target displacement per step (m): 0.03, not robosuite OSC_POSITION's 0.05 m per
-/// policy step (spec 5), measured (issue 12 item 4; 10 ms physics steps, 2 solver substeps,
+/// policy step [RS14 osc_position.json], measured (issue 12 item 4; 10 ms physics steps, 2 solver substeps,
 /// scripted solve on seeds 0-19): at 0.03 every seed grasps, lifts and still holds the cube at
 /// the end of the episode (first success at step 18-27, mean 21.9); at 0.05, on seed 6 the hand
 /// swings 2 cm sideways past its pre-grasp point and the closing fingers then squeeze the cube

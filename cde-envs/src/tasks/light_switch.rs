@@ -1,5 +1,6 @@
 //! Switch: turn the light-switch lever past -0.391 rad (goal -0.69, coupled 1/14 to the light's
-//! slide; spec 4.3). The lever turns about a vertical pivot; its end swings towards world `-x`.
+//! slide; [D4RL OBS_ELEMENT_GOALS, RPL-assets]). The lever turns about a vertical pivot; its end
+//! swings towards world `-x`.
 //!
 //! Scripted solve: with the fingers closed, come in right of the lever end and push it left.
 

@@ -1,4 +1,4 @@
-//! Microwave: open the door to -0.75 rad (success band (-1.05, -0.45), spec 4.1).
+//! Microwave: open the door to -0.75 rad (success band (-1.05, -0.45) [D4RL OBS_ELEMENT_GOALS, BONUS_THRESH]).
 //!
 //! Scripted solve: straddle the vertical handle bar with the open fingers, close, pull the handle
 //! along the door's arc about the hinge until the door is past -0.72 rad, let go, back off.
@@ -173,7 +173,8 @@ mod tests {
 
     #[test]
     fn the_handle_arc_matches_the_spec() {
-        // Spec 4.1: at q = -0.75 the handle moves from (-0.642, 0.492) to about (-0.747, 0.151).
+        // Derived [RPL-assets microwave_chain]: at q = -0.75 the handle moves from (-0.642, 0.492)
+        // to about (-0.747, 0.151).
         let closed = microwave_handle_at(0.0);
         assert!(
             (closed - Vec3::new(-0.642, 0.4925, MICROWAVE_HINGE_M[2])).length() < 2e-3,

@@ -107,7 +107,8 @@ pub(crate) trait Task: Send + Sync {
     fn randomize(&self, tw: &mut TaskWorld, rng: &mut ChaCha8Rng, cfg: &ResolvedConfig) {
         perturb_arm(tw, rng, cfg.joint_noise_rad);
     }
-    /// The success test on the task object's coordinate (spec sections 3.5, 4, 5).
+    /// The success test on the task object's coordinate (kitchen: the BONUS_THRESH band of D4RL
+    /// `kitchen_envs.py`; Lift: [RS-lift _check_success]).
     fn is_success(&self, object: &ObjectState) -> bool;
     /// The task coordinate's progress from the reset pose (0) to the success threshold (1),
     /// clamped (see [`ExplorationMeasures::progress`]).
@@ -164,7 +165,9 @@ pub(crate) fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
     rng.random_range(lo..hi)
 }
 
-/// Kitchen defaults (spec 3.6): 12.5 Hz, 8 physics steps of 10 ms, 3 cm per step, PSL's box.
+/// Kitchen defaults: 12.5 Hz (frame_skip 40 x 2 ms [RPL-env]), 8 physics steps of 10 ms, 3 cm per
+/// step (ASSUMPTION: the sources' end-effector speed per step is unknown), PSL's box (the RAPS/PSL
+/// d4rl fork's `kitchen_multitask_v0.py`).
 pub(crate) fn kitchen_defaults() -> TaskDefaults {
     TaskDefaults {
         control_period_s: 0.08,
@@ -233,7 +236,7 @@ pub(crate) fn base_pose(position: [f64; 3], yaw: f64) -> DAffine3 {
     DAffine3::from_translation(DVec3::from(position)) * DAffine3::from_rotation_z(yaw)
 }
 
-/// Kitchen success band: `|| (q, q / coupling) - goal || < 0.3` (spec 3.5, BONUS_THRESH), where the
+/// Kitchen success band: `|| (q, q / coupling) - goal || < 0.3` (D4RL `kitchen_envs.py` BONUS_THRESH), where the
 /// second coordinate is the display joint the kitchen couples to the knob or switch.
 pub(crate) fn kitchen_band(q: f32, goal: &[f32], coupling: Option<f32>) -> bool {
     const BONUS_THRESH: f32 = 0.3;
@@ -275,8 +278,8 @@ mod tests {
 
     #[test]
     fn kitchen_band_edges_match_the_spec_thresholds() {
-        // Spec 4.1-4.4: microwave -0.45, top knob -0.62, bottom knob -0.58, switch -0.391,
-        // cabinet 0.07 (the coupled ones to the spec's rounding).
+        // Band edges derived from D4RL's goals and BONUS_THRESH: microwave -0.45, top knob -0.62,
+        // bottom knob -0.58, switch -0.391, cabinet 0.07 (the coupled ones rounded).
         let cases: [(&[f32], Option<f32>, f32, f32); 5] = [
             (&[-0.75], None, -0.45, 1e-5),
             (&[-0.92, -0.01], Some(174.0), -0.62, 5e-3),
@@ -322,11 +325,11 @@ mod tests {
         assert!(kitchen_band(-1.04, &[-0.75], None));
         assert!(!kitchen_band(-1.06, &[-0.75], None));
         assert!(!kitchen_band(-0.44, &[-0.75], None));
-        // Top knob, coupled 1/174 to its burner: (-1.22, -0.62) rad (spec 4.2).
+        // Top knob, coupled 1/174 to its burner: (-1.22, -0.62) rad (derived).
         assert!(kitchen_band(-0.63, &[-0.92, -0.01], Some(174.0)));
         assert!(!kitchen_band(-0.61, &[-0.92, -0.01], Some(174.0)));
         assert!(!kitchen_band(-1.23, &[-0.92, -0.01], Some(174.0)));
-        // Switch, coupled 1/14: q <= -0.391 (spec 4.3).
+        // Switch, coupled 1/14: q <= -0.391 (derived).
         assert!(kitchen_band(-0.40, &[-0.69, -0.05], Some(14.0)));
         assert!(!kitchen_band(-0.38, &[-0.69, -0.05], Some(14.0)));
         assert!(kitchen_band(-0.70, &[-0.69, -0.05], Some(14.0)));

@@ -1,5 +1,6 @@
 //! Cabinet: slide the cabinet door open past 0.07 m (goal 0.37, band |q - 0.37| < 0.3 inside the
-//! 0..0.44 range; spec 4.4). The door slides along world `+x`; its handle is 0.8 m above the base.
+//! 0..0.44 range; [D4RL OBS_ELEMENT_GOALS, BONUS_THRESH], [RPL-assets slidecabinet]). The door
+//! slides along world `+x`; its handle is 0.8 m above the base.
 //!
 //! Scripted solve: with the fingers closed, come in left of the handle and push it right.
 
