@@ -696,6 +696,8 @@ impl Agent {
         // log N(action; mu, std) summed over dimensions, batch mean; the Normal's entropy.
         let half_log_two_pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
         let mu = mu.detach().without_autodiff();
+        let mean_abs = mu.clone().abs();
+        let saturated = mean_abs.clone().greater_equal_elem(0.99).float().mean();
         let action = action.detach().without_autodiff();
         let log_prob = action
             .sub(mu)
@@ -710,6 +712,8 @@ impl Agent {
             (names::ACTOR_LOSS.to_owned(), loss.detach().without_autodiff()),
             (names::ACTOR_LOGPROB.to_owned(), log_prob),
             (names::ACTOR_ENT.to_owned(), Tensor::from_data(TensorData::new(vec![entropy as f32], [1]), &self.device)),
+            (names::ACTOR_MEAN_SATURATED.to_owned(), saturated),
+            (names::ACTOR_MEAN_ABS.to_owned(), mean_abs.mean()),
         ])
     }
 }

@@ -20,6 +20,12 @@ pub mod names {
     pub const ACTOR_LOGPROB: &str = "actor_logprob";
     /// Entropy of the Normal (summed over dimensions).
     pub const ACTOR_ENT: &str = "actor_ent";
+    /// Fraction of the actor's mean action components tanh(mu) at the bound, |tanh(mu)| >= 0.99,
+    /// over the batch: a policy whose mean sits at a corner of the action box (tanh saturated, so
+    /// its gradient is ~0 there) reads 1.
+    pub const ACTOR_MEAN_SATURATED: &str = "actor_mean_saturated";
+    /// Batch mean of the actor's mean action |tanh(mu)|, over components.
+    pub const ACTOR_MEAN_ABS: &str = "actor_mean_abs";
     /// Batch mean of the replay's n-step (extrinsic) reward.
     pub const BATCH_REWARD: &str = "batch_reward";
     /// The exploration std used in this update.

@@ -5,7 +5,12 @@
 //!
 //! ```text
 //! cargo run --release --example replay_episode -- RUN_DIR EPISODE [--csv OUT.csv] [--every N]
+//! cargo run --release --example replay_episode -- RUN_DIR --actions   # every episode's actions
 //! ```
+//!
+//! `--actions` only reads the replay: per stored episode, the mean of each action component and
+//! the fraction of components at the bound (|a| >= 0.99), to tell a policy whose mean sits at a
+//! corner of the action box from exploration noise (which is clamped to the box, too).
 //!
 //! Rendering is off (the physics does not depend on it), so it runs in a fraction of a second.
 
@@ -23,7 +28,11 @@ struct Args {
     /// A run directory (config.toml and replay/).
     run_dir: PathBuf,
     /// The episode's index (`replay/episode_{INDEX:06}_{STEPS}.bin`; train.csv's `episode` - 1).
-    episode: u64,
+    #[arg(required_unless_present = "actions")]
+    episode: Option<u64>,
+    /// Print the stored actions' statistics of every episode instead of replaying one.
+    #[arg(long)]
+    actions: bool,
     /// Also write every step as CSV.
     #[arg(long)]
     csv: Option<PathBuf>,
@@ -38,15 +47,32 @@ fn main() -> Result<()> {
     let task = TaskSpec::get(&config.run.task)?;
     let spec = config.run.replay_spec(task.concepts.len(), task.action_dim);
     let (replay, _) = ReplayBuffer::open(spec, &args.run_dir)?;
-    let stored = replay.episodes().find(|e| e.index() == args.episode).with_context(|| {
+    if args.actions {
+        println!("episode,steps,saturated_fraction,mean_abs_action,{}", (0..task.action_dim).map(|i| format!("mean_a{i}")).collect::<Vec<_>>().join(","));
+        for episode in replay.episodes() {
+            let steps = episode.num_steps();
+            let actions: Vec<&[f32]> = (1..=steps).map(|t| episode.action(t)).collect();
+            let values = actions.iter().flat_map(|a| a.iter().copied());
+            let count = (steps * task.action_dim).max(1) as f32;
+            let saturated = values.clone().filter(|a| a.abs() >= 0.99).count() as f32 / count;
+            let mean_abs = values.map(f32::abs).sum::<f32>() / count;
+            let means: Vec<String> = (0..task.action_dim)
+                .map(|i| format!("{:.3}", actions.iter().map(|a| a[i]).sum::<f32>() / steps.max(1) as f32))
+                .collect();
+            println!("{},{steps},{saturated:.3},{mean_abs:.3},{}", episode.index(), means.join(","));
+        }
+        return Ok(());
+    }
+    let episode = args.episode.expect("clap requires it without --actions");
+    let stored = replay.episodes().find(|e| e.index() == episode).with_context(|| {
         let indices: Vec<u64> = replay.episodes().map(|e| e.index()).collect();
-        format!("{} holds no episode {} (it holds {:?})", args.run_dir.display(), args.episode, indices)
+        format!("{} holds no episode {episode} (it holds {:?})", args.run_dir.display(), indices)
     })?;
     let mut env_config = config.env.clone();
     env_config.render = false;
     let mut env = cde_envs::make_env(task.id, &env_config, None)?;
     // The seed the training loop gave this episode (xtask's `Workspace::episode_seed`).
-    let seed = config.run.seed.wrapping_mul(1_000_003).wrapping_add(args.episode);
+    let seed = config.run.seed.wrapping_mul(1_000_003).wrapping_add(episode);
     let obs = env.reset(seed)?;
     let drift = |t: usize, ee: [f32; 3]| {
         let want = stored.ee_pos(t);
@@ -114,7 +140,7 @@ fn main() -> Result<()> {
     println!(
         "episode {} ({} steps, seed {seed}): return {total:.2}, first success at step {}, largest object step {:.4} m at step {}; \
          largest end-effector difference from the stored one {worst_drift:.2e} m{}{}",
-        args.episode,
+        episode,
         stored.num_steps(),
         first_success.map_or("-".to_owned(), |t| t.to_string()),
         biggest.0,

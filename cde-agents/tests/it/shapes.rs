@@ -4,7 +4,7 @@ use cde_agents::{Agent, AgentConfig, DeviceKind, Error, Method, burn_device, nam
 
 use crate::common::{random_batch, random_observation, small_config};
 
-const DRQV2_METRICS: [&str; 8] = [
+const DRQV2_METRICS: [&str; 10] = [
     names::CRITIC_LOSS,
     names::CRITIC_Q1,
     names::CRITIC_Q2,
@@ -12,6 +12,8 @@ const DRQV2_METRICS: [&str; 8] = [
     names::ACTOR_LOSS,
     names::ACTOR_LOGPROB,
     names::ACTOR_ENT,
+    names::ACTOR_MEAN_SATURATED,
+    names::ACTOR_MEAN_ABS,
     names::BATCH_REWARD,
 ];
 
@@ -66,6 +68,9 @@ fn exercise(config: AgentConfig, batch_size: usize) {
         let value = metrics.get(name).unwrap_or_else(|| panic!("{method}: no `{name}` in {metrics:?}"));
         assert!(value.is_finite(), "{method}: {name} = {value}");
     }
+    // A fresh actor's mean is small (orthogonal init), far from the action box's corners.
+    let (saturated, mean_abs) = (metrics.get(names::ACTOR_MEAN_SATURATED).unwrap(), metrics.get(names::ACTOR_MEAN_ABS).unwrap());
+    assert!(saturated == 0.0 && (0.0..0.9).contains(&mean_abs), "{method}: saturated {saturated}, mean |a| {mean_abs}");
     if method.components().positive_embedding {
         let masks = agent.predicted_masks(&two, 2).unwrap();
         assert_eq!((masks.len(), masks[0].len()), (2, config.num_concepts));
