@@ -8,8 +8,9 @@
 //!
 //! ASSUMPTIONS (not in the sources, chosen here): the stove front that carries the knobs and the
 //! light switch is a box whose face is the plane `y = 0.69` from the counter (z 1.6) to z 2.40; the
-//! two knobs no task turns (1 and 3) sit 11.4 cm right of knobs 2 and 4 and are fixed; a knob's grip
-//! bar is vertical at angle 0; the hinge cabinet doors are fixed; the kettle is left out.
+//! two knobs no task turns (1 and 3, 12.3 cm right of knobs 2 and 4 as in the XML) are fixed; a
+//! knob's grip bar is vertical at angle 0; the hinge cabinet doors are fixed; the kettle is left
+//! out.
 
 use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
@@ -71,23 +72,40 @@ pub const KNOB_RANGE_RAD: [f32; 2] = [-1.57, 0.0];
 pub const KNOB_BAR_HALF_M: [f32; 3] = [0.014, 0.048, 0.018];
 /// Grip bar centre along the knob's `z` (m).
 pub const KNOB_BAR_Z_M: f32 = 0.038;
+/// Disc (cylinder along the knob's `z`): radius, half-height, centre along the knob's `z` (m).
+const KNOB_DISC_M: [f32; 3] = [0.05, 0.008, 0.013];
+/// Red marker at the bar's upper end (visual only, as in the XML: a cylinder along the knob's `z`
+/// at knob `(0, 0.048, 0.037)`, radius 0.014, half-height 0.018).
+const KNOB_MARKER_IN_KNOB_M: [f32; 3] = [0.0, 0.048, 0.037];
+const KNOB_MARKER_M: [f32; 2] = [0.014, 0.018];
 const KNOB_DAMPING: f32 = 2.0;
 const KNOB_ARMATURE: f32 = 0.001;
 const KNOB_MASS_KG: f32 = 0.01;
-/// Horizontal spacing to knobs 1 and 3 (ASSUMPTION, m).
-const KNOB_COLUMN_SPACING_M: f32 = 0.114;
+/// Horizontal spacing to knobs 1 and 3 (m): the XML's knobs 1/3 sit at x -0.148, knobs 2/4 at
+/// -0.271 in `ovenroot`.
+const KNOB_COLUMN_SPACING_M: f32 = 0.123;
 
 // ---- Light switch [RPL-assets, GR-xml] ----
 /// Vertical pivot of the lever (world, m).
 pub const SWITCH_PIVOT_M: [f32; 3] = [-0.400, 0.691, 2.28];
-/// Lever capsule centre from the pivot (m).
+/// Lever collision capsule centre from the pivot (m) (the XML's `oven_collision` capsule).
 pub const SWITCH_LEVER_CENTRE_M: [f32; 3] = [0.026, -0.065, 0.0];
 /// Lever capsule axis (unit, pointing away from the pivot); from `euler -1.57 -0.4 0`.
 pub const SWITCH_LEVER_AXIS: [f32; 3] = [0.3894, -0.9211, 0.0];
-/// Lever capsule half-length and radius (m).
+/// Lever collision capsule half-length and radius (m).
 pub const SWITCH_LEVER_HALF_M: f32 = 0.03;
-/// Lever capsule radius (m).
+/// Lever collision capsule radius (m).
 pub const SWITCH_LEVER_RADIUS_M: f32 = 0.021;
+/// The drawn lever: the XML's visual capsule, centre from the pivot, half-length, radius (m)
+/// (`pos="0.0252 -0.06 0" size="0.02 0.035"`, same axis).
+const SWITCH_LEVER_VISUAL_CENTRE_M: [f32; 3] = [0.0252, -0.06, 0.0];
+const SWITCH_LEVER_VISUAL_HALF_M: f32 = 0.035;
+const SWITCH_LEVER_VISUAL_RADIUS_M: f32 = 0.02;
+/// The base plate (visual only, as the XML's `lightswitchbase` mesh, a 16-sided disc with a dished
+/// face): a cylinder along world `y`, radius, and its front and back `y` from the pivot (m); the
+/// compiled mesh spans x/z +-0.0417 about the pivot and y 0.6625..0.6784 (pivot y 0.6907).
+const SWITCH_BASE_RADIUS_M: f32 = 0.0417;
+const SWITCH_BASE_Y_M: [f32; 2] = [-0.0282, -0.0123];
 /// Lever range (rad) about `z`.
 pub const SWITCH_RANGE_RAD: [f32; 2] = [-0.7, 0.0];
 const SWITCH_DAMPING: f32 = 2.0;
@@ -128,6 +146,7 @@ const STEEL: Paint = Paint::glossy(0.62, 0.63, 0.65);
 const DARK: Paint = Paint::matte(0.10, 0.10, 0.11);
 const GLASS: Paint = Paint::glossy(0.15, 0.17, 0.20);
 const KNOB_PAINT: Paint = Paint::glossy(0.85, 0.85, 0.80);
+const KNOB_MARKER_PAINT: Paint = Paint::glossy(0.80, 0.05, 0.05);
 const SWITCH_PAINT: Paint = Paint::glossy(0.90, 0.72, 0.20);
 const HANDLE: Paint = Paint::glossy(0.75, 0.75, 0.78);
 const CABINET_DOOR: Paint = Paint::matte(0.72, 0.55, 0.35);
@@ -410,15 +429,28 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             body,
             Part::scene(
                 Geometry::Cylinder {
-                    half_height: 0.008,
-                    radius: 0.05,
+                    half_height: KNOB_DISC_M[1],
+                    radius: KNOB_DISC_M[0],
                 },
-                Vec3::new(0.0, 0.0, 0.013),
+                Vec3::new(0.0, 0.0, KNOB_DISC_M[2]),
                 KNOB_PAINT,
                 object_id,
             )
             .rotated(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2))
             .with_mass(mass),
+        );
+        world.add_visual(
+            body,
+            glam::Affine3A::from_rotation_translation(
+                Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+                Vec3::from(KNOB_MARKER_IN_KNOB_M),
+            ),
+            &Geometry::Cylinder {
+                half_height: KNOB_MARKER_M[1],
+                radius: KNOB_MARKER_M[0],
+            },
+            KNOB_MARKER_PAINT,
+            object_id,
         );
         (anchor, body)
     };
@@ -461,41 +493,66 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     // ---- Light switch ----
     let pivot = Vec3::from(SWITCH_PIVOT_M);
     let switch_anchor = fixed_at(world, pivot, Quat::IDENTITY);
-    world.add_part(
+    // The base disc is drawn only: in the XML it is a visual mesh (contype 0) and the hood's
+    // collision box stops at the hood face.
+    let [base_front, base_back] = SWITCH_BASE_Y_M;
+    world.add_visual(
         switch_anchor,
-        slab(
-            [-0.045, -0.002, -0.06],
-            [0.065, 0.01, 0.06],
-            Paint::matte(0.9, 0.9, 0.88),
-            object_ids::LIGHT_SWITCH,
-        ),
+        glam::Affine3A::from_translation(Vec3::new(0.0, 0.5 * (base_front + base_back), 0.0)),
+        &Geometry::Cylinder {
+            half_height: 0.5 * (base_back - base_front),
+            radius: SWITCH_BASE_RADIUS_M,
+        },
+        Paint::matte(0.9, 0.9, 0.88),
+        object_ids::LIGHT_SWITCH,
     );
     let switch_body = moving_at(world, pivot, Quat::IDENTITY);
     let centre = Vec3::from(SWITCH_LEVER_CENTRE_M);
     let axis = Vec3::from(SWITCH_LEVER_AXIS);
+    // The lever collides as the XML's collision capsule and is drawn as its visual capsule.
     world.add_part(
         switch_body,
-        rod(
-            centre - axis * SWITCH_LEVER_HALF_M,
-            centre + axis * SWITCH_LEVER_HALF_M,
-            SWITCH_LEVER_RADIUS_M,
-            SWITCH_PAINT,
-            object_ids::LIGHT_SWITCH,
-        )
-        .with_mass(SWITCH_MASS_KG),
+        Part {
+            paint: None,
+            ..rod(
+                centre - axis * SWITCH_LEVER_HALF_M,
+                centre + axis * SWITCH_LEVER_HALF_M,
+                SWITCH_LEVER_RADIUS_M,
+                SWITCH_PAINT,
+                object_ids::LIGHT_SWITCH,
+            )
+            .with_mass(SWITCH_MASS_KG)
+        },
     );
+    let visual_centre = Vec3::from(SWITCH_LEVER_VISUAL_CENTRE_M);
+    let (lever_geometry, lever_position, lever_rotation) = crate::franka::capsule_between(
+        visual_centre - axis * SWITCH_LEVER_VISUAL_HALF_M,
+        visual_centre + axis * SWITCH_LEVER_VISUAL_HALF_M,
+        SWITCH_LEVER_VISUAL_RADIUS_M,
+    );
+    world.add_visual(
+        switch_body,
+        glam::Affine3A::from_rotation_translation(lever_rotation, lever_position),
+        &lever_geometry,
+        SWITCH_PAINT,
+        object_ids::LIGHT_SWITCH,
+    );
+    // A hub at the pivot that only adds mass (hidden behind the base disc; not in the XML).
     world.add_part(
         switch_body,
-        Part::scene(
-            Geometry::Cylinder {
-                half_height: 0.02,
-                radius: 0.015,
-            },
-            Vec3::ZERO,
-            SWITCH_PAINT,
-            object_ids::LIGHT_SWITCH,
-        )
-        .with_mass(0.2 * SWITCH_MASS_KG),
+        Part {
+            paint: None,
+            ..Part::scene(
+                Geometry::Cylinder {
+                    half_height: 0.02,
+                    radius: 0.015,
+                },
+                Vec3::ZERO,
+                SWITCH_PAINT,
+                object_ids::LIGHT_SWITCH,
+            )
+            .with_mass(0.2 * SWITCH_MASS_KG)
+        },
     );
     let switch = articulate(
         world,
