@@ -415,6 +415,32 @@ mod tests {
     use glam::Vec3;
 
     #[test]
+    fn the_fingers_hold_the_cube_without_sinking_into_it() {
+        let mut env = make_env("lift", &EnvConfig::without_render(), None).unwrap();
+        env.reset(0).unwrap();
+        let mut policy = env.scripted_policy();
+        let (mut deepest, mut touching_steps, mut lifted) = (0.0f32, 0, false);
+        for _ in 0..80 {
+            let action = policy.act(&env.privileged()).unwrap();
+            let step = env.step(&action).unwrap();
+            let tw = &env.episode.tw;
+            let crate::tasks::TaskObject::Cube { collider, .. } = tw.object else { unreachable!("Lift's object is the cube") };
+            let depths: Vec<f32> = tw.franka.finger_colliders.iter().filter_map(|f| tw.world.penetration(*f, collider)).collect();
+            touching_steps += usize::from(depths.len() == 2);
+            deepest = depths.into_iter().fold(deepest, f32::max);
+            lifted |= step.obs.success;
+            if step.done() {
+                break;
+            }
+        }
+        eprintln!("deepest finger-cube penetration {:.2} mm over {touching_steps} steps with both fingers on the cube", 1e3 * deepest);
+        assert!(lifted && touching_steps > 5, "the scripted grasp holds the cube ({touching_steps} steps)");
+        // Rapier's default contact softness sank the pads 10.3 mm in; robosuite's Lift in MuJoCo
+        // holds its cube 0.45-0.92 mm deep (contact `dist`, measured); ours is 2.45 mm.
+        assert!(deepest < 0.003, "the pads sink {:.1} mm into the cube", 1e3 * deepest);
+    }
+
+    #[test]
     fn a_nan_velocity_ends_the_episode_with_a_flag() {
         let mut env = make_env("switch", &EnvConfig::without_render(), None).unwrap();
         env.reset(3).unwrap();

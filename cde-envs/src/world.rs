@@ -188,12 +188,21 @@ impl Clone for World {
     }
 }
 
+/// Contacts between moving bodies: a 240 Hz spring at damping ratio 1 instead of Rapier's 30 Hz at
+/// 10, which let Lift's fingers (20 N each) sink 10.3 mm into the 73 g cube of the scripted grasp
+/// and then eject it at ~1 m/s (a training episode's cube flew off the table). Measured on that
+/// grasp (`the_fingers_hold_the_cube_without_sinking_into_it`): 30 Hz/10 10.3 mm, 120 Hz/1
+/// 3.2 mm, 240 Hz/1 2.45 mm, 1000 Hz/0.5 2.3 mm; robosuite's Lift in MuJoCo holds its cube
+/// 0.45-0.92 mm deep (contact `dist`).
+const CONTACT_SOFTNESS: SpringCoefficients<f32> = SpringCoefficients { natural_frequency: 240.0, damping_ratio: 1.0 };
+
 impl World {
     /// An empty world with gravity along world `-z` (the kitchen and Lift are `z`-up).
     pub fn new(dt_s: f32, solver_iterations: usize) -> Self {
         let integration = IntegrationParameters {
             dt: dt_s,
             num_solver_iterations: solver_iterations,
+            contact_softness: CONTACT_SOFTNESS,
             ..IntegrationParameters::default()
         };
         World {
@@ -212,6 +221,14 @@ impl World {
             geometries: Vec::new(),
             visuals: Vec::new(),
         }
+    }
+
+    /// The deepest penetration (m, positive) among the contact points of two colliders, if their
+    /// contact manifolds have any.
+    #[cfg(test)]
+    pub(crate) fn penetration(&self, a: ColliderHandle, b: ColliderHandle) -> Option<f32> {
+        let pair = self.narrow_phase.contact_pair(a, b)?;
+        pair.manifolds().iter().flat_map(|m| m.points.iter()).map(|p| -p.dist).reduce(f32::max)
     }
 
     /// Advances the physics by one step of `dt`.
