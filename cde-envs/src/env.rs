@@ -440,6 +440,83 @@ mod tests {
         assert!(deepest < 0.003, "the pads sink {:.1} mm into the cube", 1e3 * deepest);
     }
 
+    /// The kettle's position and up axis in the world.
+    fn kettle_pose(env: &TaskEnv) -> (Vec3, Vec3) {
+        let world = &env.episode.tw.world;
+        let body = world.body_of(crate::object_ids::KETTLE).expect("the kitchen has a kettle");
+        let pose = world.body_pose(body);
+        (pose.translation, pose.rotation * Vec3::Z)
+    }
+
+    /// Largest distance (m) from `start` and lowest up-axis `z` seen so far.
+    fn track(env: &TaskEnv, start: Vec3, worst: &mut (f32, f32)) {
+        let (at, up) = kettle_pose(env);
+        worst.0 = worst.0.max((at - start).length());
+        worst.1 = worst.1.min(up.z);
+    }
+
+    #[test]
+    fn the_kettle_resets_to_the_xml_init_qpos_in_every_episode() {
+        let mut env = make_env("microwave", &EnvConfig::without_render(), None).unwrap();
+        let xml = Vec3::from(crate::kitchen::KETTLE_INIT_M);
+        for seed in [0, 7, 123] {
+            env.reset(seed).unwrap();
+            let (at, up) = kettle_pose(&env);
+            assert_eq!(at, xml, "seed {seed}: the kettle starts at the XML's init_qpos");
+            assert!(up.z > 0.999_999, "seed {seed}: the kettle starts upright");
+        }
+    }
+
+    #[test]
+    fn the_kettle_stays_on_its_burner_while_nothing_touches_it() {
+        let mut env = make_env("microwave", &EnvConfig::without_render(), None).unwrap();
+        env.reset(0).unwrap();
+        let (start, _) = kettle_pose(&env);
+        let mut worst = (0.0f32, 1.0f32);
+        for _ in 0..200 {
+            let step = env.step(&Action::new(vec![0.0; 4])).unwrap();
+            assert!(!step.info.physics_blowup);
+            track(&env, start, &mut worst);
+        }
+        let (end, _) = kettle_pose(&env);
+        eprintln!(
+            "kettle over 200 zero-action steps: moved at most {:.3} mm (end {end}), lowest up.z {:.6}",
+            1e3 * worst.0,
+            worst.1
+        );
+        assert!(worst.0 < 0.005, "the kettle moved {:.2} mm", 1e3 * worst.0);
+        assert!(worst.1 > 0.999, "the kettle tipped (up.z {})", worst.1);
+        // It rests on the stove top (box bottom = body origin), not in it.
+        let top = crate::kitchen::STOVE_TOP_COUNTER_Z_M;
+        assert!((end.z - top).abs() < 0.002, "kettle bottom at {} m, stove top at {top} m", end.z);
+    }
+
+    #[test]
+    fn the_kettle_stays_on_its_burner_through_the_microwave_solve() {
+        let mut env = make_env("microwave", &EnvConfig::without_render(), None).unwrap();
+        env.reset(0).unwrap();
+        let mut policy = env.scripted_policy();
+        let (start, _) = kettle_pose(&env);
+        let mut worst = (0.0f32, 1.0f32);
+        let mut solved = false;
+        for _ in 0..env.episode_steps() {
+            let step = env.step(&policy.act(&env.privileged()).unwrap()).unwrap();
+            solved |= step.info.success;
+            track(&env, start, &mut worst);
+            if step.done() {
+                break;
+            }
+        }
+        eprintln!(
+            "kettle through the microwave solve: moved at most {:.3} mm, lowest up.z {:.6}",
+            1e3 * worst.0,
+            worst.1
+        );
+        assert!(solved, "the scripted microwave solve succeeds");
+        assert!(worst.0 < 0.005, "the kettle moved {:.2} mm", 1e3 * worst.0);
+        assert!(worst.1 > 0.999, "the kettle tipped (up.z {})", worst.1);
+    }
+
     #[test]
     fn a_nan_velocity_ends_the_episode_with_a_flag() {
         let mut env = make_env("switch", &EnvConfig::without_render(), None).unwrap();

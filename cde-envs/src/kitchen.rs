@@ -9,14 +9,15 @@
 //! ASSUMPTIONS (not in the sources, chosen here): the stove front that carries the knobs and the
 //! light switch is a box whose face is the plane `y = 0.69` from the counter (z 1.6) to z 2.40; the
 //! two knobs no task turns (1 and 3, 12.3 cm right of knobs 2 and 4 as in the XML) are fixed; a
-//! knob's grip bar is vertical at angle 0; the hinge cabinet doors are fixed; the kettle is left
-//! out.
+//! knob's grip bar is vertical at angle 0; the hinge cabinet doors are fixed. The kettle is a free
+//! body on the XML's front-left burner, built from the primitives of its collision geoms (see
+//! [`KETTLE_INIT_M`]).
 
 use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
 use crate::franka::{Joint1, JointKind, articulate};
-use crate::world::{Geometry, Paint, Part, World, object_ids};
+use crate::world::{Geometry, Paint, Part, World, groups, object_ids};
 
 /// Robot base (link 0) in the world [GR-xml]: on a pedestal, turned +90 degrees about `z`.
 pub const ROBOT_BASE_M: [f64; 3] = [0.0, 0.0, 1.8];
@@ -129,6 +130,45 @@ const SLIDE_DAMPING: f32 = 2.0;
 const SLIDE_FRICTION: f32 = 2.0;
 const SLIDE_ARMATURE: f32 = 0.01;
 const SLIDE_DOOR_MASS_KG: f32 = 1.0;
+
+// ---- Kettle [GR-xml body `kettle`, kettle_chain.xml, kettle_asset.xml; GR-kitchen init_qpos] ----
+/// Kettle reset position (world, m): the free joint's `init_qpos[23..26]` of `kitchen_env.py`
+/// (the body's XML `pos` is (-0.269, 0.35, 1.626); the reset drops it 1 mm onto the stove top, as
+/// MuJoCo's 1 mm contact margin holds it). Its box bottom is the body origin.
+pub const KETTLE_INIT_M: [f32; 3] = [-0.269_397, 0.350_383, 1.619_447];
+/// Kettle reset yaw (rad) about world `z`: from `init_qpos[26..30]` = (1.00619, 0.00406, -0.00662,
+/// -0.00027), normalised. Its 0.88 degree tilt is left out (MuJoCo settles it upright within 1 s,
+/// to quaternion (1, 0, 0.0001, -0.0003), measured): the kettle starts flat on the stove top.
+pub const KETTLE_INIT_YAW_RAD: f32 = -0.000_533;
+/// Collision box of the pot (half-extents, m), centred `KETTLE_BOX_HALF_M[2]` above the body
+/// origin (`kettle_collision` box `size 0.122 0.122 0.058`, `pos 0 0 0.058`, mass 0.8).
+pub const KETTLE_BOX_HALF_M: [f32; 3] = [0.122, 0.122, 0.058];
+/// Kettle mass (kg): the XML's five collision geoms, 0.8 + 4 x 0.02 (MuJoCo's body mass 0.88).
+pub const KETTLE_MASS_KG: f32 = 0.88;
+/// Handle bar: capsule along the body's `x` at height 0.259, radius 0.032, half-length 0.1.
+const KETTLE_HANDLE_Z_M: f32 = 0.259;
+const KETTLE_HANDLE_M: [f32; 2] = [0.032, 0.1];
+/// Handle posts: vertical capsules at `x = +-0.092`; collision radius 0.023, half-length 0.06,
+/// centre z 0.18; drawn radius 0.02, half-length 0.07, centre z 0.186 (the XML's -0.092 post is
+/// drawn at 0.185).
+const KETTLE_POST_X_M: f32 = 0.092;
+/// Spout: cylinder radius 0.031, half-length 0.05 at (-0.126, 0, 0.07), turned 2.25 rad about `y`.
+const KETTLE_SPOUT_M: [f32; 2] = [0.031, 0.05];
+const KETTLE_SPOUT_AT_M: [f32; 3] = [-0.126, 0.0, 0.07];
+const KETTLE_SPOUT_PITCH_RAD: f32 = 2.25;
+/// Friction of the kettle's geoms (MuJoCo's default 1; `condim 4` adds torsional friction, which
+/// Rapier has not).
+const KETTLE_FRICTION: f32 = 1.0;
+/// Stove top the kettle stands on: the XML's `ovenroot` collision box (centre (-0.002, 0.738,
+/// 0.808), half-size (0.5, 0.625, 0.81), top z 1.6184, front y 0.113), here its part in front of
+/// the stove block: x -0.502..0.498, y 0.113..0.69, z 0..1.6184.
+pub const STOVE_TOP_COUNTER_Z_M: f32 = 1.6184;
+const STOVE_TOP_FRONT_Y_M: f32 = 0.113;
+const STOVE_TOP_X_M: [f32; 2] = [-0.502, 0.498];
+/// Material `kettle_white` (rgba .9 .9 .9, reflectance 1) and `kettle_wood` (rgba 1 with texture
+/// wood1.png, whose mean colour is (0.68, 0.47, 0.32)).
+const KETTLE_WHITE: Paint = Paint::glossy(0.9, 0.9, 0.9);
+const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32);
 
 // ---- Furniture (ASSUMPTIONS where the sources give no number) ----
 /// Counter top height (m) [RPL-assets counters: box top 1.57 + 0.03].
@@ -618,6 +658,9 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     );
     slide.set_dynamics(world, SLIDE_DAMPING, SLIDE_FRICTION, SLIDE_ARMATURE);
 
+    // The kettle is no task's object; tests find its body by its object id.
+    build_kettle(world);
+
     Kitchen {
         microwave,
         microwave_door: door,
@@ -630,6 +673,173 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         slide,
         slide_body,
     }
+}
+
+/// The stove top in front of the stove block and the kettle standing on it at its reset pose.
+///
+/// The kettle collides as the XML's five `kettle_collision` geoms (box, handle bar, two posts,
+/// spout) in the free-object group, so it touches the scene (the stove top it stands on, the
+/// counter, the microwave, ...) and the robot. It is drawn as the primitives of the XML's visual
+/// geoms; the pot's mesh (`kettle.stl`: a rounded box 0.25 m square and 0.115 m high, a lid boss of
+/// radius 0.03 to 0.13 m, a spout out to x -0.174) is drawn as the collision box, a lid boss and
+/// the collision spout.
+fn build_kettle(world: &mut World) -> RigidBodyHandle {
+    let room = fixed_at(world, Vec3::ZERO, Quat::IDENTITY);
+    let [x0, x1] = STOVE_TOP_X_M;
+    world.add_part(
+        room,
+        slab(
+            [x0, STOVE_TOP_FRONT_Y_M, 0.0],
+            [x1, STOVE_FRONT_Y_M, STOVE_TOP_COUNTER_Z_M],
+            STEEL,
+            object_ids::APPLIANCE,
+        ),
+    );
+    let burner = Geometry::Cylinder {
+        half_height: 0.004,
+        radius: 0.1,
+    };
+    // Burner 2 under the kettle ([GR-xml] body `Burner 2` at (-0.225, 0.339), a cylinder of radius
+    // 0.1), drawn just above the stove top.
+    world.add_visual(
+        room,
+        glam::Affine3A::from_rotation_translation(
+            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            Vec3::new(-0.225, 0.339, STOVE_TOP_COUNTER_Z_M - 0.003),
+        ),
+        &burner,
+        DARK,
+        object_ids::APPLIANCE,
+    );
+
+    let body = world.add_body(
+        RigidBodyBuilder::dynamic()
+            .pose(Pose::from_parts(
+                Vec3::from(KETTLE_INIT_M),
+                Quat::from_rotation_z(KETTLE_INIT_YAW_RAD),
+            ))
+            .can_sleep(true),
+    );
+    let id = object_ids::KETTLE;
+    let free = |part: Part| Part {
+        groups: groups::FREE_OBJECTS,
+        friction: KETTLE_FRICTION,
+        ..part
+    };
+    let light = 0.02;
+    let half = Vec3::from(KETTLE_BOX_HALF_M);
+    // Pot: collides as the XML's box and is drawn as it.
+    world.add_part(
+        body,
+        free(Part::scene(
+            Geometry::Cuboid { half_extents: half },
+            Vec3::new(0.0, 0.0, half.z),
+            KETTLE_WHITE,
+            id,
+        ))
+        .with_mass(KETTLE_MASS_KG - 4.0 * light),
+    );
+    // Handle bar (collision and the drawn wood grip coincide) and the white rod inside it.
+    let hz = KETTLE_HANDLE_Z_M;
+    let [handle_r, handle_half] = KETTLE_HANDLE_M;
+    world.add_part(
+        body,
+        free(rod(
+            Vec3::new(-handle_half, 0.0, hz),
+            Vec3::new(handle_half, 0.0, hz),
+            handle_r,
+            KETTLE_WOOD,
+            id,
+        ))
+        .with_mass(light),
+    );
+    let (geometry, position, rotation) = crate::franka::capsule_between(
+        Vec3::new(-0.115, 0.0, hz),
+        Vec3::new(0.115, 0.0, hz),
+        0.02,
+    );
+    world.add_visual(
+        body,
+        glam::Affine3A::from_rotation_translation(rotation, position),
+        &geometry,
+        KETTLE_WHITE,
+        id,
+    );
+    for x in [-KETTLE_POST_X_M, KETTLE_POST_X_M] {
+        // Collision post (invisible) ...
+        world.add_part(
+            body,
+            Part {
+                paint: None,
+                ..free(rod(
+                    Vec3::new(x, 0.0, 0.18 - 0.06),
+                    Vec3::new(x, 0.0, 0.18 + 0.06),
+                    0.023,
+                    KETTLE_WHITE,
+                    id,
+                ))
+                .with_mass(light)
+            },
+        );
+        // ... drawn as the XML's white post and its wood collar.
+        for (z, r, h, paint) in [(0.186, 0.02, 0.07, KETTLE_WHITE), (0.22, 0.022, 0.015, KETTLE_WOOD)] {
+            let (geometry, position, rotation) = crate::franka::capsule_between(
+                Vec3::new(x, 0.0, z - h),
+                Vec3::new(x, 0.0, z + h),
+                r,
+            );
+            world.add_visual(
+                body,
+                glam::Affine3A::from_rotation_translation(rotation, position),
+                &geometry,
+                paint,
+                id,
+            );
+        }
+    }
+    // Spout: the XML's collision cylinder (axis = R_y(2.25) z), drawn as it.
+    let spout_axis = Vec3::new(KETTLE_SPOUT_PITCH_RAD.sin(), 0.0, KETTLE_SPOUT_PITCH_RAD.cos());
+    let [spout_r, spout_half] = KETTLE_SPOUT_M;
+    world.add_part(
+        body,
+        free(Part::scene(
+            Geometry::Cylinder {
+                half_height: spout_half,
+                radius: spout_r,
+            },
+            Vec3::from(KETTLE_SPOUT_AT_M),
+            KETTLE_WHITE,
+            id,
+        ))
+        .rotated(Quat::from_rotation_arc(Vec3::Y, spout_axis))
+        .with_mass(light),
+    );
+    // Lid boss (mesh: radius 0.03 from z 0.116 to 0.13) and the wood knob (sphere r 0.011 at 0.13).
+    world.add_visual(
+        body,
+        glam::Affine3A::from_rotation_translation(
+            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            Vec3::new(0.0, 0.0, 0.123),
+        ),
+        &Geometry::Cylinder {
+            half_height: 0.007,
+            radius: 0.03,
+        },
+        KETTLE_WHITE,
+        id,
+    );
+    world.add_visual(
+        body,
+        glam::Affine3A::from_translation(Vec3::new(0.0, 0.0, 0.13)),
+        // A sphere as a capsule with a 0.1 mm segment (the renderer needs a positive half-length).
+        &Geometry::Capsule {
+            half_height: 0.0001,
+            radius: 0.011,
+        },
+        KETTLE_WOOD,
+        id,
+    );
+    body
 }
 
 /// World position of the microwave handle at door angle `q` (rad).

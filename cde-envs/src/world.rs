@@ -6,8 +6,9 @@
 use glam::{Affine3A, Quat, Vec3};
 use rapier3d::prelude::*;
 
-/// Collision groups: the robot touches the scene and the cube; scene parts never touch each other
-/// (kitchen geoms have `contype=0 conaffinity=1` [RPL-assets, GR-xml]); the cube touches both.
+/// Collision groups: the robot touches the scene and the free objects; scene parts never touch each
+/// other (kitchen geoms have `contype=0 conaffinity=1` [RPL-assets, GR-xml]); the free objects (the
+/// Lift cube, the kitchen's kettle) touch both.
 pub(crate) mod groups {
     use rapier3d::prelude::{Group, InteractionGroups, InteractionTestMode};
 
@@ -21,7 +22,7 @@ pub(crate) mod groups {
     /// Fixed furniture and articulated kitchen parts.
     pub const SCENE_PARTS: InteractionGroups =
         InteractionGroups::new(SCENE, ROBOT.union(CUBE), InteractionTestMode::And);
-    /// Free objects (the Lift cube).
+    /// Free objects (the Lift cube, the kitchen's kettle).
     pub const FREE_OBJECTS: InteractionGroups =
         InteractionGroups::new(CUBE, ROBOT.union(SCENE), InteractionTestMode::And);
 }
@@ -145,6 +146,9 @@ pub mod object_ids {
     pub const SLIDE_HANDLE: u16 = 10;
     /// The Lift cube.
     pub const CUBE: u16 = 11;
+    /// The kitchen's kettle (body `kettle` and its child `kettleroot` [GR-xml]): pot, handle, posts,
+    /// spout, lid. No task's concept object; a mask source may ask for it.
+    pub const KETTLE: u16 = 12;
 }
 
 /// The physics state of one env and its visuals.
@@ -336,6 +340,12 @@ impl World {
             );
         }
         handle
+    }
+
+    /// The body the first visual with `object_id` is drawn on (tests find the kettle by it).
+    #[cfg(test)]
+    pub(crate) fn body_of(&self, object_id: u16) -> Option<RigidBodyHandle> {
+        self.visuals.iter().find(|v| v.object_id == object_id).map(|v| v.body)
     }
 
     /// World pose of a body.

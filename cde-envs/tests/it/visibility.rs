@@ -5,7 +5,9 @@
 use cde_core::Env;
 use cde_envs::scripted_policy;
 
-use crate::common::{ALL_TASKS, random_action, rendering_env, rng};
+use cde_envs::object_ids;
+
+use crate::common::{ALL_TASKS, random_action, renderer, rendering_env, rng};
 
 /// The visibility threshold of the paper's gate p (pixels).
 const VISIBLE_PX: u32 = 20;
@@ -68,5 +70,19 @@ fn random_rollouts_lose_sight_of_the_task_object() {
             bytes.iter().any(|&b| b != bytes[0]),
             "{task}: a uniform frame"
         );
+    }
+}
+
+/// In FrankaKitchen-v1 the wrist camera sees the kettle at the start; so does the microwave
+/// task's reset frame (hand pitched down 35 degrees).
+#[test]
+fn the_kettle_is_in_view_at_the_microwave_reset() {
+    let mut env = rendering_env("microwave");
+    for seed in [0, 3] {
+        env.reset(seed).unwrap();
+        let frame = renderer().render(&env.scene().unwrap()).unwrap();
+        let px = frame.mask_of(&[object_ids::KETTLE]).count();
+        eprintln!("microwave reset seed {seed}: kettle covers {px} px of 84x84");
+        assert!(px >= VISIBLE_PX, "seed {seed}: the kettle covers {px} px at reset");
     }
 }
