@@ -492,29 +492,32 @@ mod tests {
     }
 
     #[test]
-    fn the_kettle_stays_on_its_burner_through_the_microwave_solve() {
-        let mut env = make_env("microwave", &EnvConfig::without_render(), None).unwrap();
-        env.reset(0).unwrap();
-        let mut policy = env.scripted_policy();
-        let (start, _) = kettle_pose(&env);
-        let mut worst = (0.0f32, 1.0f32);
-        let mut solved = false;
-        for _ in 0..env.episode_steps() {
-            let step = env.step(&policy.act(&env.privileged()).unwrap()).unwrap();
-            solved |= step.info.success;
-            track(&env, start, &mut worst);
-            if step.done() {
-                break;
+    fn the_kettle_stays_on_its_burner_through_the_kitchen_solves() {
+        for task in ["microwave", "knob", "switch", "cabinet"] {
+            let mut env = make_env(task, &EnvConfig::without_render(), None).unwrap();
+            env.reset(0).unwrap();
+            let mut policy = env.scripted_policy();
+            let (start, _) = kettle_pose(&env);
+            let mut worst = (0.0f32, 1.0f32);
+            let (mut solved, mut steps) = (false, 0);
+            for _ in 0..env.episode_steps() {
+                let step = env.step(&policy.act(&env.privileged()).unwrap()).unwrap();
+                solved |= step.info.success;
+                steps += 1;
+                track(&env, start, &mut worst);
+                if step.done() {
+                    break;
+                }
             }
+            eprintln!(
+                "kettle through the {task} solve ({steps} steps): moved at most {:.3} mm, lowest up.z {:.6}",
+                1e3 * worst.0,
+                worst.1
+            );
+            assert!(solved, "the scripted {task} solve succeeds");
+            assert!(worst.0 < 0.005, "{task}: the kettle moved {:.2} mm", 1e3 * worst.0);
+            assert!(worst.1 > 0.999, "{task}: the kettle tipped (up.z {})", worst.1);
         }
-        eprintln!(
-            "kettle through the microwave solve: moved at most {:.3} mm, lowest up.z {:.6}",
-            1e3 * worst.0,
-            worst.1
-        );
-        assert!(solved, "the scripted microwave solve succeeds");
-        assert!(worst.0 < 0.005, "the kettle moved {:.2} mm", 1e3 * worst.0);
-        assert!(worst.1 > 0.999, "the kettle tipped (up.z {})", worst.1);
     }
 
     #[test]
