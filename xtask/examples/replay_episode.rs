@@ -71,8 +71,8 @@ fn main() -> Result<()> {
     let mut env_config = config.env.clone();
     env_config.render = false;
     let mut env = cde_envs::make_env(task.id, &env_config, None)?;
-    // The seed the training loop gave this episode (xtask's `Workspace::episode_seed`).
-    let seed = config.run.seed.wrapping_mul(1_000_003).wrapping_add(episode);
+    // The seed the training loop gave this episode.
+    let seed = xtask::train::episode_seed(config.run.seed, episode);
     let obs = env.reset(seed)?;
     let drift = |t: usize, ee: [f32; 3]| {
         let want = stored.ee_pos(t);

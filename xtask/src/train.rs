@@ -329,11 +329,6 @@ impl Workspace {
         self.state.total_time_s + self.started.elapsed().as_secs_f64()
     }
 
-    /// Env seed of training episode `episode`: distinct per run seed and per episode.
-    fn episode_seed(&self, episode: u64) -> u64 {
-        self.config.run.seed.wrapping_mul(1_000_003).wrapping_add(episode)
-    }
-
     fn train(&mut self, stop: &AtomicBool) -> Result<Summary> {
         let run = self.config.run.clone();
         let num_train_steps = run.num_train_steps();
@@ -360,7 +355,7 @@ impl Workspace {
             }
             // Start an episode (after storing the one that ended).
             if episode.is_none() {
-                let seed = self.episode_seed(self.state.global_episode);
+                let seed = episode_seed(self.config.run.seed, self.state.global_episode);
                 let obs = self.env.reset(seed)?;
                 self.write_concept_object()?;
                 self.masks.reset(seed)?;
@@ -949,17 +944,15 @@ impl Trainer {
         }
         let names: Vec<String> = methods.iter().map(|m| m.name.clone()).collect();
         let config = if resume {
-            let recorded = TrainConfig::load(&run_dir.join("config.toml")).map(|c| c.user_methods).unwrap_or_default();
+            // A resumed config is the run's own config.toml, so its list is the recorded one.
+            let recorded = &config.user_methods;
             anyhow::ensure!(
-                recorded == names,
+                *recorded == names,
                 "{} was trained with user methods {recorded:?} (config.toml `user_methods`) but this program adds \
                  {names:?}; resume it from a program that adds the same methods in the same order{}",
                 run_dir.display(),
                 if names.is_empty() { " (`xtask train` adds none: use the program that trained it)" } else { "" }
             );
-            if config.user_methods.is_empty() {
-                config.user_methods = recorded;
-            }
             config
         } else {
             anyhow::ensure!(
@@ -973,6 +966,12 @@ impl Trainer {
         };
         train(config, &run_dir, resume, &methods)
     }
+}
+
+/// Env seed of training episode `episode` of a run seeded `run_seed`: distinct per run seed and
+/// per episode. Replaying a stored episode resets the env with it.
+pub fn episode_seed(run_seed: u64, episode: u64) -> u64 {
+    run_seed.wrapping_mul(1_000_003).wrapping_add(episode)
 }
 
 /// Trains with `config` in `run_dir` (a new run: `config.toml` is written first) or resumes the
