@@ -6,12 +6,12 @@
 //! the primitives of the collision model. Kitchen parts collide with the robot but never with each
 //! other (`contype=0 conaffinity=1`).
 //!
-//! ASSUMPTIONS (not in the sources, chosen here): the stove front that carries the knobs and the
-//! light switch is a box whose face is the plane `y = 0.69` from the counter (z 1.6) to z 2.40; the
-//! two knobs no task turns (1 and 3, 12.3 cm right of knobs 2 and 4 as in the XML) are fixed; a
-//! knob's grip bar is vertical at angle 0; the hinge cabinet doors are fixed. The kettle is a free
-//! body on the XML's front-left burner, built from the primitives of its collision geoms (see
-//! [`KETTLE_INIT_M`]).
+//! ASSUMPTIONS (not in the sources, chosen here): the two knobs no task turns (1 and 3, 12.3 cm
+//! right of knobs 2 and 4 as in the XML) are fixed; a knob's grip bar is vertical at angle 0; the
+//! hinge cabinet doors are fixed. The stove is the XML's oven (the body the kettle stands on, its
+//! four burners) with open space up to the hood, whose front carries the knobs and the light switch
+//! (see [`HOOD_BOX_M`]). The kettle is a free body on the XML's front-left burner, built from the
+//! primitives of its collision geoms (see [`KETTLE_INIT_M`]).
 
 use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
@@ -131,6 +131,56 @@ const SLIDE_FRICTION: f32 = 2.0;
 const SLIDE_ARMATURE: f32 = 0.01;
 const SLIDE_DOOR_MASS_KG: f32 = 1.0;
 
+// ---- Stove, burners, hood and light block [GR-xml oven_chain.xml, oven_asset.xml] ----
+// World coordinates: body `desk` at (-0.1, 0.75, 0), `ovenroot` at desk + (0.115, -0.2921, 0.9834),
+// `hoodroot` at desk + (0.1, 0.188, 2.33).
+/// The oven's `oven_collision` box in `ovenroot` (pos (-0.017, 0.28, -0.175), size (0.5, 0.625,
+/// 0.81)), in the world: the stove body from the floor to the stove top, which the kettle stands on.
+const OVEN_BOX_M: ([f32; 3], [f32; 3]) = ([-0.502, 0.1129, -0.0016], [0.498, 1.3629, 1.6184]);
+/// Top of the stove (m): the top of [`OVEN_BOX_M`] (the `oventop` mesh reaches z 1.6182).
+pub const STOVE_TOP_COUNTER_Z_M: f32 = 1.6184;
+/// The drawn stove body: the XML's `oven_metal` boxes (front panels at y 0.1159..0.1479 in front of
+/// the body box, which reaches y 1.355), up to the `oventop` mesh (z 1.5626), drawn black above.
+const OVEN_BODY_M: ([f32; 3], [f32; 3]) = ([-0.502, 0.1159, 0.0034], [0.498, 1.355, 1.5626]);
+/// The oven window: the `oven_black` box at `ovenroot` (-0.011, -0.327, -0.05), size (0.35, 0.016,
+/// 0.22), 1 mm in front of the front panels.
+const OVEN_WINDOW_M: ([f32; 3], [f32; 3]) = ([-0.346, 0.1149, 0.7134], [0.354, 0.1469, 1.1534]);
+/// The two oven-door handle bars (`oven_black` cylinders along x, radius 0.022, half-length 0.28,
+/// at y 0.0679) at these heights, each on two standoffs (radius 0.018, half-length 0.03, centre y
+/// 0.0979) at x -0.2 and 0.199. They collide, as the XML's `oven_collision` copies do.
+const OVEN_HANDLE_Z_M: [f32; 2] = [1.2374, 0.3014];
+const OVEN_HANDLE_BAR_M: [f32; 4] = [0.0, 0.0679, 0.022, 0.28];
+const OVEN_HANDLE_STANDOFF_M: [f32; 5] = [-0.2, 0.199, 0.0979, 0.018, 0.03];
+/// Burner centres (x, y) in the world: bodies `Burner 1`..`Burner 4`. Their `burnerplate` meshes
+/// (black, radius 0.118, top z 1.6133) and `stoverim` meshes (metal rings, radius 0.135, top z
+/// 1.6172, within 4 mm of these centres) sit in holes of the `oventop` mesh; the red `oven_burner`
+/// cylinders under the plates are left out.
+const BURNER_XY_M: [[f32; 2]; 4] = [[0.221, 0.3389], [-0.225, 0.3389], [0.219, 0.7799], [-0.222, 0.7799]];
+/// Burner plate and rim radii (m).
+const BURNER_PLATE_RADIUS_M: f32 = 0.118;
+const BURNER_RIM_RADIUS_M: f32 = 0.135;
+/// The hood's `oven_collision` box (hoodroot pos (0, 0.073, -0.046), size (0.502, 0.336, 0.12)):
+/// x -0.502..0.502, y 0.675..1.347, z 2.164..2.404. Its front face carries the knobs and the light
+/// switch; between the stove top and the hood is open space.
+pub const HOOD_BOX_M: ([f32; 3], [f32; 3]) = ([-0.502, 0.675, 2.164], [0.502, 1.347, 2.404]);
+/// The drawn hood (mesh `hood`, x -0.5..0.5, y 0.675..1.346, z 2.167..2.403): a box open below
+/// between x -0.384..0.384 and y 0.733..1.346, where the light block closes it. Its hollow is drawn
+/// as a flat ceiling on the block (the mesh's ceiling slopes up to the back, hidden by the block).
+const HOOD_DRAWN_M: ([f32; 3], [f32; 3]) = ([-0.5, 0.675, 2.167], [0.5, 1.346, 2.403]);
+const HOOD_OPENING_M: [f32; 2] = [0.384, 0.733];
+/// The light block: body `lightblock_hinge` (hoodroot + (-0.0044, -0.3, -0.1361)), its box at
+/// (-0.008, 0.4, -0.01), size (0.4, 0.3, 0.015), material `oven_block`; visual only (class `oven`,
+/// contype 0, conaffinity 0). Drawn at its reset pose: the XML couples its slide joint to the light
+/// switch (`light_joint` = 14 x `light_switch`, range -0.05..0), so it rises up to 5 cm into the
+/// hood when the switch turns; that motion is left out.
+pub const LIGHT_BLOCK_M: ([f32; 3], [f32; 3]) = ([-0.4124, 0.738, 2.1689], [0.3876, 1.338, 2.1989]);
+/// Material `oven_black` (rgba .15 .15 .15, reflectance .2), `oven_block` (rgba .1 .1 .1) and
+/// `oven_metal` (rgba 1 with texture metal1.png, whose mean colour is (0.523, 0.516, 0.512),
+/// reflectance 1): the stove body and rims, the knobs, the light switch.
+const OVEN_BLACK: Paint = Paint::matte(0.15, 0.15, 0.15);
+const OVEN_BLOCK: Paint = Paint::matte(0.1, 0.1, 0.1);
+const OVEN_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+
 // ---- Kettle [GR-xml body `kettle`, kettle_chain.xml, kettle_asset.xml; GR-kitchen init_qpos] ----
 /// Kettle reset position (world, m): the free joint's `init_qpos[23..26]` of `kitchen_env.py`
 /// (the body's XML `pos` is (-0.269, 0.35, 1.626); the reset drops it 1 mm onto the stove top, as
@@ -159,12 +209,6 @@ const KETTLE_SPOUT_PITCH_RAD: f32 = 2.25;
 /// Friction of the kettle's geoms (MuJoCo's default 1; `condim 4` adds torsional friction, which
 /// Rapier has not).
 const KETTLE_FRICTION: f32 = 1.0;
-/// Stove top the kettle stands on: the XML's `ovenroot` collision box (centre (-0.002, 0.738,
-/// 0.808), half-size (0.5, 0.625, 0.81), top z 1.6184, front y 0.113), here its part in front of
-/// the stove block: x -0.502..0.498, y 0.113..0.69, z 0..1.6184.
-pub const STOVE_TOP_COUNTER_Z_M: f32 = 1.6184;
-const STOVE_TOP_FRONT_Y_M: f32 = 0.113;
-const STOVE_TOP_X_M: [f32; 2] = [-0.502, 0.498];
 /// Material `kettle_white` (rgba .9 .9 .9, reflectance 1) and `kettle_wood` (rgba 1 with texture
 /// wood1.png, whose mean colour is (0.68, 0.47, 0.32)).
 const KETTLE_WHITE: Paint = Paint::glossy(0.9, 0.9, 0.9);
@@ -173,9 +217,6 @@ const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32);
 // ---- Furniture (ASSUMPTIONS where the sources give no number) ----
 /// Counter top height (m) [RPL-assets counters: box top 1.57 + 0.03].
 pub const COUNTER_TOP_Z_M: f32 = 1.60;
-/// Stove front plane `y` (m), carrying the knobs and the switch (ASSUMPTION).
-pub const STOVE_FRONT_Y_M: f32 = 0.69;
-const STOVE_TOP_Z_M: f32 = 2.40;
 const WALL_Y_M: f32 = 1.33;
 
 const WOOD: Paint = Paint::matte(0.45, 0.30, 0.18);
@@ -291,32 +332,8 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             furniture,
         ),
     );
-    // Stove: its front carries the knobs and the light switch; the slide cabinet hangs above it.
-    world.add_part(
-        room,
-        slab(
-            [-0.46, STOVE_FRONT_Y_M, COUNTER_TOP_Z_M],
-            [0.16, WALL_Y_M, STOVE_TOP_Z_M],
-            STEEL,
-            object_ids::APPLIANCE,
-        ),
-    );
-    for (x, y) in [(-0.30, 0.90), (-0.30, 1.15), (0.0, 0.90), (0.0, 1.15)] {
-        let burner = Geometry::Cylinder {
-            half_height: 0.004,
-            radius: 0.08,
-        };
-        world.add_visual(
-            room,
-            glam::Affine3A::from_rotation_translation(
-                Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
-                Vec3::new(x, y, STOVE_TOP_Z_M + 0.004),
-            ),
-            &burner,
-            DARK,
-            object_ids::APPLIANCE,
-        );
-    }
+    // Stove, burners and hood: the knobs and the light switch sit on the hood's front.
+    build_stove(world, room);
     // Upper cabinets: slide cabinet carcass (right) and hinge cabinet with fixed doors (left).
     world.add_part(
         room,
@@ -675,7 +692,127 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     }
 }
 
-/// The stove top in front of the stove block and the kettle standing on it at its reset pose.
+/// A box given by its corners (see [`slab`]) as a tuple.
+fn slab_of(corners: ([f32; 3], [f32; 3]), paint: Paint, object_id: u16) -> Part {
+    slab(corners.0, corners.1, paint, object_id)
+}
+
+/// Draws a part without a collider (a visual-only geom of the XML).
+fn draw(world: &mut World, body: RigidBodyHandle, part: Part) {
+    if let Some(paint) = part.paint {
+        world.add_visual(
+            body,
+            glam::Affine3A::from_rotation_translation(part.rotation, part.position),
+            &part.geometry,
+            paint,
+            part.object_id,
+        );
+    }
+}
+
+/// A cylinder along world `z` from `z0` to `z1`, drawn only (on a body without rotation).
+fn add_disc(world: &mut World, body: RigidBodyHandle, xy: [f32; 2], radius: f32, z: [f32; 2], paint: Paint, id: u16) {
+    world.add_visual(
+        body,
+        glam::Affine3A::from_rotation_translation(
+            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+            Vec3::new(xy[0], xy[1], 0.5 * (z[0] + z[1])),
+        ),
+        &Geometry::Cylinder {
+            half_height: 0.5 * (z[1] - z[0]),
+            radius,
+        },
+        paint,
+        id,
+    );
+}
+
+/// The stove of [GR-xml] `oven_chain.xml` on the fixed body `room` (world frame): the oven body
+/// the kettle stands on, its window and door handles, the four burners, the hood (whose front
+/// carries the knobs and the switch) and the light block under it. Between the stove top and the
+/// hood is open space, as in the XML.
+fn build_stove(world: &mut World, room: RigidBodyHandle) {
+    let appliance = object_ids::APPLIANCE;
+    // Oven: collides as its collision box, drawn as the metal body with the black top.
+    world.add_part(
+        room,
+        Part {
+            paint: None,
+            ..slab_of(OVEN_BOX_M, OVEN_METAL, appliance)
+        },
+    );
+    let (body_lo, body_hi) = OVEN_BODY_M;
+    draw(world, room, slab_of(OVEN_BODY_M, OVEN_METAL, appliance));
+    draw(world, room, slab(
+                [body_lo[0], body_lo[1], body_hi[2]],
+                [body_hi[0], body_hi[1], STOVE_TOP_COUNTER_Z_M],
+                OVEN_BLACK,
+                appliance,
+            ));
+    draw(world, room, slab_of(OVEN_WINDOW_M, OVEN_BLACK, appliance));
+    let [bar_x, bar_y, bar_r, bar_half] = OVEN_HANDLE_BAR_M;
+    let [left_x, right_x, standoff_y, standoff_r, standoff_half] = OVEN_HANDLE_STANDOFF_M;
+    for z in OVEN_HANDLE_Z_M {
+        world.add_part(
+            room,
+            Part::scene(
+                Geometry::Cylinder {
+                    half_height: bar_half,
+                    radius: bar_r,
+                },
+                Vec3::new(bar_x, bar_y, z),
+                OVEN_BLACK,
+                appliance,
+            )
+            .rotated(Quat::from_rotation_z(std::f32::consts::FRAC_PI_2)),
+        );
+        for x in [left_x, right_x] {
+            world.add_part(
+                room,
+                Part::scene(
+                    Geometry::Cylinder {
+                        half_height: standoff_half,
+                        radius: standoff_r,
+                    },
+                    Vec3::new(x, standoff_y, z),
+                    OVEN_BLACK,
+                    appliance,
+                ),
+            );
+        }
+    }
+    // Burners: a metal rim ring around a black plate, drawn 1 and 2 mm above the stove top.
+    let top = STOVE_TOP_COUNTER_Z_M;
+    for xy in BURNER_XY_M {
+        let z0 = top - 0.015;
+        add_disc(world, room, xy, BURNER_RIM_RADIUS_M, [z0, top + 0.001], OVEN_METAL, object_ids::BURNERS);
+        add_disc(world, room, xy, BURNER_PLATE_RADIUS_M, [z0, top + 0.002], OVEN_BLACK, object_ids::BURNERS);
+    }
+    // Hood: collides as its collision box; drawn as a box open below, closed by the light block.
+    let hood = object_ids::STOVE_HOOD;
+    world.add_part(
+        room,
+        Part {
+            paint: None,
+            ..slab_of(HOOD_BOX_M, OVEN_BLACK, hood)
+        },
+    );
+    let ([x0, y0, z0], [x1, y1, z1]) = HOOD_DRAWN_M;
+    let [opening_x, opening_y] = HOOD_OPENING_M;
+    let ceiling = LIGHT_BLOCK_M.1[2];
+    let hood_visuals = [
+        ([x0, y0, ceiling], [x1, y1, z1]),
+        ([x0, y0, z0], [x1, opening_y, ceiling]),
+        ([x0, opening_y, z0], [-opening_x, y1, ceiling]),
+        ([opening_x, opening_y, z0], [x1, y1, ceiling]),
+    ];
+    for corners in hood_visuals {
+        draw(world, room, slab_of(corners, OVEN_BLACK, hood));
+    }
+    draw(world, room, slab_of(LIGHT_BLOCK_M, OVEN_BLOCK, object_ids::LIGHT_BLOCK));
+}
+
+/// The kettle standing on its burner at its reset pose.
 ///
 /// The kettle collides as the XML's five `kettle_collision` geoms (box, handle bar, two posts,
 /// spout) in the free-object group, so it touches the scene (the stove top it stands on, the
@@ -684,34 +821,6 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
 /// radius 0.03 to 0.13 m, a spout out to x -0.174) is drawn as the collision box, a lid boss and
 /// the collision spout.
 fn build_kettle(world: &mut World) -> RigidBodyHandle {
-    let room = fixed_at(world, Vec3::ZERO, Quat::IDENTITY);
-    let [x0, x1] = STOVE_TOP_X_M;
-    world.add_part(
-        room,
-        slab(
-            [x0, STOVE_TOP_FRONT_Y_M, 0.0],
-            [x1, STOVE_FRONT_Y_M, STOVE_TOP_COUNTER_Z_M],
-            STEEL,
-            object_ids::APPLIANCE,
-        ),
-    );
-    let burner = Geometry::Cylinder {
-        half_height: 0.004,
-        radius: 0.1,
-    };
-    // Burner 2 under the kettle ([GR-xml] body `Burner 2` at (-0.225, 0.339), a cylinder of radius
-    // 0.1), drawn just above the stove top.
-    world.add_visual(
-        room,
-        glam::Affine3A::from_rotation_translation(
-            Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
-            Vec3::new(-0.225, 0.339, STOVE_TOP_COUNTER_Z_M - 0.003),
-        ),
-        &burner,
-        DARK,
-        object_ids::APPLIANCE,
-    );
-
     let body = world.add_body(
         RigidBodyBuilder::dynamic()
             .pose(Pose::from_parts(

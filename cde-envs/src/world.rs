@@ -128,7 +128,7 @@ pub mod object_ids {
     pub const ROBOT: u16 = 1;
     /// Floors, walls, counter, cabinets, table: what no concept refers to.
     pub const FURNITURE: u16 = 2;
-    /// Microwave shell, stove, the knobs no task turns.
+    /// Microwave shell, the stove body (oven, its window and handles), the knobs no task turns.
     pub const APPLIANCE: u16 = 3;
     /// Microwave door panel (body `microdoorroot`, without the handle).
     pub const MICROWAVE_DOOR: u16 = 4;
@@ -149,6 +149,13 @@ pub mod object_ids {
     /// The kitchen's kettle (body `kettle` and its child `kettleroot` [GR-xml]): pot, handle, posts,
     /// spout, lid. No task's concept object; a mask source may ask for it.
     pub const KETTLE: u16 = 12;
+    /// The stove's hood (body `hoodroot` [GR-xml oven_chain.xml]), whose front carries the knobs
+    /// and the light switch. No task's concept object, like every id below.
+    pub const STOVE_HOOD: u16 = 13;
+    /// The four burners on the stove top (`Burner 1`..`4`: their plates and metal rims).
+    pub const BURNERS: u16 = 14;
+    /// The light block under the hood (body `lightblock_hinge`).
+    pub const LIGHT_BLOCK: u16 = 15;
 }
 
 /// The physics state of one env and its visuals.
