@@ -214,14 +214,102 @@ const KETTLE_FRICTION: f32 = 1.0;
 const KETTLE_WHITE: Paint = Paint::glossy(0.9, 0.9, 0.9);
 const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32);
 
-// ---- Furniture (ASSUMPTIONS where the sources give no number) ----
-/// Counter top height (m) [RPL-assets counters: box top 1.57 + 0.03].
-pub const COUNTER_TOP_Z_M: f32 = 1.60;
+// ---- Counters, sink and faucet [GR-xml counters_chain.xml, counters_asset.xml] ----
+// World coordinates: body `counters` sits at `desk` (-0.1, 0.75, 0).
+/// The left counter (along the side wall, under the microwave): the `counter_collision` base box
+/// (pos (-0.86, -0.5, 0.78), size (0.46, 1.07, 0.777)) and the marble top box (pos (-0.855, -0.508,
+/// 1.57), size (0.463, 1.08, 0.03)), both drawn and colliding.
+const LEFT_COUNTER_BASE_M: ([f32; 3], [f32; 3]) = ([-1.42, -0.82, 0.003], [-0.5, 1.32, 1.557]);
+const LEFT_COUNTER_TOP_M: ([f32; 3], [f32; 3]) = ([-1.418, -0.838, 1.54], [-0.492, 1.322, 1.6]);
+/// The sink cabinet right of the stove: the base box (pos (0.907, -0.045, 0.71), size (0.304,
+/// 0.606, 0.71)), the basin's floor; the cabinet is drawn blue as the `cabinetbase` mesh is.
+const SINK_CABINET_M: ([f32; 3], [f32; 3]) = ([0.503, 0.099, 0.0], [1.111, 1.311, 1.42]);
+/// The marble rims around the basin hole (x 0.6..1.008, y 0.172..0.985): the four counter-top
+/// collision boxes at z 1.57 (size z 0.03), drawn as the `countertop` mesh is.
+const SINK_RIMS_M: [([f32; 3], [f32; 3]); 4] = [
+    ([1.008, 0.094, 1.54], [1.11, 1.316, 1.6]),
+    ([0.498, 0.094, 1.54], [0.6, 1.316, 1.6]),
+    ([0.6, 0.985, 1.54], [1.008, 1.315, 1.6]),
+    ([0.6, 0.094, 1.54], [1.008, 0.172, 1.6]),
+];
+/// The basin: the four collision walls at z 1.47 (size z 0.076) under the rims, drawn as the metal
+/// `faucet` mesh (the sink bowl, z 1.407..1.615) is, and its floor on the cabinet (drawn only, 1 mm
+/// above the cabinet's top; the bowl's bottom is at z 1.407).
+const SINK_WALLS_M: [([f32; 3], [f32; 3]); 4] = [
+    ([1.008, 0.1, 1.394], [1.108, 1.32, 1.546]),
+    ([0.502, 0.1, 1.394], [0.602, 1.32, 1.546]),
+    ([0.6, 0.985, 1.394], [1.008, 1.317, 1.546]),
+    ([0.598, 0.105, 1.394], [1.01, 0.173, 1.546]),
+];
+const SINK_FLOOR_M: ([f32; 3], [f32; 3]) = ([0.602, 0.173, 1.407], [1.008, 0.985, 1.421]);
+/// The sink cabinet's two drawer handles (metal cylinders along x at y 0.055, radius 0.022,
+/// half-length 0.28, centre x 0.809) at these heights, each on two standoffs along y (radius
+/// 0.018, half-length 0.03, centre y 0.085) at x 0.61 and 1.008; they collide as in the XML.
+const DRAWER_HANDLE_Z_M: [f32; 2] = [1.39, 1.14];
+/// The faucet: the XML's eight primitives (all drawn and colliding), in the world, each
+/// `(kind, centre, axis, radius, half-length)`: a spout tip, the spout down from the arch, the
+/// arch, the riser, its foot, and the tap (two cylinders and the lever).
+const FAUCET: [(FaucetPart, [f32; 3], Axis, f32, f32); 8] = [
+    (FaucetPart::Cylinder, [0.8, 0.835, 1.83], Axis::Z, 0.035, 0.05),
+    (FaucetPart::Capsule, [0.8, 0.835, 1.92], Axis::Z, 0.025, 0.08),
+    (FaucetPart::Capsule, [0.8, 0.95, 2.0], Axis::Y, 0.025, 0.11),
+    (FaucetPart::Capsule, [0.8, 1.067, 1.8], Axis::Z, 0.025, 0.2),
+    (FaucetPart::Cylinder, [0.8, 1.067, 1.67], Axis::Z, 0.032, 0.07),
+    (FaucetPart::Cylinder, [0.847, 1.068, 1.68], Axis::X, 0.029, 0.03),
+    (FaucetPart::Cylinder, [0.89, 1.068, 1.68], Axis::X, 0.035, 0.013),
+    (FaucetPart::Capsule, [0.89, 1.01, 1.68], Axis::Y, 0.01, 0.03),
+];
+/// Material `counter_blue` (rgba .46 .5 .6, reflectance 1), `counter_marble` (texture
+/// marble1.png, mean colour (0.812, 0.815, 0.813), reflectance .2) and `counter_metal` (rgba 1
+/// with texture metal1.png, reflectance .5).
+const COUNTER_BLUE: Paint = Paint::glossy(0.46, 0.5, 0.6);
+const COUNTER_MARBLE: Paint = Paint::matte(0.812, 0.815, 0.813);
+const COUNTER_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+
+#[derive(Clone, Copy)]
+enum FaucetPart {
+    Cylinder,
+    Capsule,
+}
+
+#[derive(Clone, Copy)]
+enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+impl Axis {
+    /// The rotation that turns the renderer's and Rapier's `+Y` axis onto this world axis.
+    fn from_y(self) -> Quat {
+        match self {
+            Axis::X => Quat::from_rotation_z(-std::f32::consts::FRAC_PI_2),
+            Axis::Y => Quat::IDENTITY,
+            Axis::Z => Quat::from_rotation_x(std::f32::consts::FRAC_PI_2),
+        }
+    }
+}
+
+// ---- Walls [GR-xml backwall_chain.xml, backwall_asset.xml] ----
+/// The back wall (body `wallroot` at desk + (0.059, 0.584, 1.587), box pos (-0.11, 0.06, 0.6),
+/// size (1.26, 0.07, 0.6)) and the side wall (`wall2`, turned 1.57 about z, at desk + (-1.305,
+/// -0.546, 1.587), box pos (0.044, 0.06, 0.6), size (1.079, 0.07, 0.6)), in the world: both stand
+/// on the counters (z 1.587..2.787, nothing above them), material `wall_blue`. They collide.
+const BACK_WALL_M: ([f32; 3], [f32; 3]) = ([-1.411, 1.324, 1.587], [1.109, 1.464, 2.787]);
+const SIDE_WALL_M: ([f32; 3], [f32; 3]) = ([-1.535, -0.831, 1.587], [-1.395, 1.327, 2.787]);
+/// Their white backsplashes (`wall_white` boxes at z 0.145 in the wall frames, size z 0.145, 1 cm
+/// thicker than the walls on each side), colliding too.
+const BACK_SPLASH_M: ([f32; 3], [f32; 3]) = ([-1.411, 1.314, 1.587], [1.109, 1.474, 1.877]);
+const SIDE_SPLASH_M: ([f32; 3], [f32; 3]) = ([-1.545, -0.831, 1.587], [-1.385, 1.327, 1.877]);
+/// Material `wall_blue` (rgba .66 .7 .8) and `wall_white` (rgba 1 1 1), no reflectance.
+const WALL_BLUE: Paint = Paint::matte(0.66, 0.7, 0.8);
+const WALL_WHITE: Paint = Paint::matte(1.0, 1.0, 1.0);
+
+// ---- Upper cabinets and the rest (ASSUMPTIONS where the sources give no number) ----
+/// Where the upper cabinets end at the back (inside the back wall, whose front is y 1.324).
 const WALL_Y_M: f32 = 1.33;
 
 const WOOD: Paint = Paint::matte(0.45, 0.30, 0.18);
-const COUNTER: Paint = Paint::matte(0.55, 0.55, 0.52);
-const WALL: Paint = Paint::matte(0.80, 0.78, 0.72);
 const FLOOR: Paint = Paint::matte(0.35, 0.33, 0.30);
 const STEEL: Paint = Paint::glossy(0.62, 0.63, 0.65);
 const DARK: Paint = Paint::matte(0.10, 0.10, 0.11);
@@ -314,24 +402,8 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         STEEL,
         furniture,
     );
-    world.add_part(
-        room,
-        slab(
-            [-1.3, 0.3, 0.0],
-            [0.9, WALL_Y_M, COUNTER_TOP_Z_M],
-            COUNTER,
-            furniture,
-        ),
-    );
-    world.add_part(
-        room,
-        slab(
-            [-1.5, WALL_Y_M, 0.0],
-            [1.1, WALL_Y_M + 0.1, 3.4],
-            WALL,
-            furniture,
-        ),
-    );
+    build_counters(world, room);
+    build_walls(world, room);
     // Stove, burners and hood: the knobs and the light switch sit on the hood's front.
     build_stove(world, room);
     // Upper cabinets: slide cabinet carcass (right) and hinge cabinet with fixed doors (left).
@@ -725,6 +797,78 @@ fn add_disc(world: &mut World, body: RigidBodyHandle, xy: [f32; 2], radius: f32,
         paint,
         id,
     );
+}
+
+/// The counters of [GR-xml] `counters_chain.xml` on the fixed body `room`: the left counter, the
+/// sink cabinet with its drawer handles, the basin (object id `SINK`) and the faucet (`FAUCET`).
+fn build_counters(world: &mut World, room: RigidBodyHandle) {
+    let furniture = object_ids::FURNITURE;
+    world.add_part(room, slab_of(LEFT_COUNTER_BASE_M, COUNTER_BLUE, furniture));
+    world.add_part(room, slab_of(LEFT_COUNTER_TOP_M, COUNTER_MARBLE, furniture));
+    world.add_part(room, slab_of(SINK_CABINET_M, COUNTER_BLUE, furniture));
+    for rim in SINK_RIMS_M {
+        world.add_part(room, slab_of(rim, COUNTER_MARBLE, furniture));
+    }
+    for wall in SINK_WALLS_M {
+        world.add_part(room, slab_of(wall, COUNTER_METAL, object_ids::SINK));
+    }
+    draw(world, room, slab_of(SINK_FLOOR_M, COUNTER_METAL, object_ids::SINK));
+    for z in DRAWER_HANDLE_Z_M {
+        world.add_part(
+            room,
+            Part::scene(
+                Geometry::Cylinder {
+                    half_height: 0.28,
+                    radius: 0.022,
+                },
+                Vec3::new(0.809, 0.055, z),
+                COUNTER_METAL,
+                furniture,
+            )
+            .rotated(Axis::X.from_y()),
+        );
+        for x in [0.61, 1.008] {
+            world.add_part(
+                room,
+                Part::scene(
+                    Geometry::Cylinder {
+                        half_height: 0.03,
+                        radius: 0.018,
+                    },
+                    Vec3::new(x, 0.085, z),
+                    COUNTER_METAL,
+                    furniture,
+                ),
+            );
+        }
+    }
+    for (kind, centre, axis, radius, half_height) in FAUCET {
+        let geometry = match kind {
+            FaucetPart::Cylinder => Geometry::Cylinder {
+                half_height,
+                radius,
+            },
+            FaucetPart::Capsule => Geometry::Capsule {
+                half_height,
+                radius,
+            },
+        };
+        world.add_part(
+            room,
+            Part::scene(geometry, Vec3::from(centre), COUNTER_METAL, object_ids::FAUCET)
+                .rotated(axis.from_y()),
+        );
+    }
+}
+
+/// The back and side walls of [GR-xml] `backwall_chain.xml` with their backsplashes (object id
+/// `WALLS`).
+fn build_walls(world: &mut World, room: RigidBodyHandle) {
+    let walls = object_ids::WALLS;
+    world.add_part(room, slab_of(BACK_WALL_M, WALL_BLUE, walls));
+    world.add_part(room, slab_of(SIDE_WALL_M, WALL_BLUE, walls));
+    world.add_part(room, slab_of(BACK_SPLASH_M, WALL_WHITE, walls));
+    world.add_part(room, slab_of(SIDE_SPLASH_M, WALL_WHITE, walls));
 }
 
 /// The stove of [GR-xml] `oven_chain.xml` on the fixed body `room` (world frame): the oven body

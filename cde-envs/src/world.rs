@@ -126,7 +126,7 @@ pub struct Visual {
 pub mod object_ids {
     /// The arm, hand and fingers.
     pub const ROBOT: u16 = 1;
-    /// Floors, walls, counter, cabinets, table: what no concept refers to.
+    /// Floors, counters, cabinets, table: what no concept refers to.
     pub const FURNITURE: u16 = 2;
     /// Microwave shell, the stove body (oven, its window and handles), the knobs no task turns.
     pub const APPLIANCE: u16 = 3;
@@ -156,6 +156,12 @@ pub mod object_ids {
     pub const BURNERS: u16 = 14;
     /// The light block under the hood (body `lightblock_hinge`).
     pub const LIGHT_BLOCK: u16 = 15;
+    /// The sink's basin, right of the stove (its walls and floor [GR-xml counters_chain.xml]).
+    pub const SINK: u16 = 16;
+    /// The faucet behind the sink.
+    pub const FAUCET: u16 = 17;
+    /// The back wall and the side wall with their white backsplashes [GR-xml backwall_chain.xml].
+    pub const WALLS: u16 = 18;
 }
 
 /// The physics state of one env and its visuals.
