@@ -309,16 +309,23 @@ const WALL_WHITE: Paint = Paint::matte(1.0, 1.0, 1.0);
 /// Where the upper cabinets end at the back (inside the back wall, whose front is y 1.324).
 const WALL_Y_M: f32 = 1.33;
 
-const WOOD: Paint = Paint::matte(0.45, 0.30, 0.18);
-const FLOOR: Paint = Paint::matte(0.35, 0.33, 0.30);
+/// The floor: material `MatPlane` (texture white_marble_tile2.png, mean colour (0.659, 0.662,
+/// 0.661)) [GR-xml basic_scene.xml].
+const FLOOR: Paint = Paint::matte(0.659, 0.662, 0.661);
+/// The robot's pedestal (no material in the XML: MuJoCo's default grey).
 const STEEL: Paint = Paint::glossy(0.62, 0.63, 0.65);
-const DARK: Paint = Paint::matte(0.10, 0.10, 0.11);
-const GLASS: Paint = Paint::glossy(0.15, 0.17, 0.20);
-const KNOB_PAINT: Paint = Paint::glossy(0.85, 0.85, 0.80);
+/// The knobs' red marker (geom rgba 1 0 0).
 const KNOB_MARKER_PAINT: Paint = Paint::glossy(0.80, 0.05, 0.05);
-const SWITCH_PAINT: Paint = Paint::glossy(0.90, 0.72, 0.20);
-const HANDLE: Paint = Paint::glossy(0.75, 0.75, 0.78);
-const CABINET_DOOR: Paint = Paint::matte(0.72, 0.55, 0.35);
+/// The microwave's body and door (`micro_black`, rgba .2 .2 .2, reflectance 1; the door's
+/// `micro_window` is a see-through .4 grey over the dark inside) and its handle (`micro_metal`,
+/// texture metal1.png) [GR-xml microwave_asset.xml].
+const MICRO_BLACK: Paint = Paint::glossy(0.2, 0.2, 0.2);
+const MICRO_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+/// The slide and hinge cabinets (`M_slide_blue`, `M_hinge_blue`, rgba .46 .5 .6, reflectance .7)
+/// and their handles (`M_slide_metal`, `M_hinge_metal`, texture metal1.png)
+/// [GR-xml slidecabinet_asset.xml, hingecabinet_asset.xml].
+const CABINET_BLUE: Paint = Paint::glossy(0.46, 0.5, 0.6);
+const CABINET_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
 
 /// The articulated parts of a built kitchen.
 #[derive(Clone, Debug)]
@@ -412,7 +419,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         slab(
             [-0.16, 0.765, 2.40],
             [0.76, WALL_Y_M, 2.80],
-            WOOD,
+            CABINET_BLUE,
             furniture,
         ),
     );
@@ -421,7 +428,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         slab(
             [-1.0, 0.745, 2.40],
             [-0.20, WALL_Y_M, 2.80],
-            WOOD,
+            CABINET_BLUE,
             furniture,
         ),
     );
@@ -436,7 +443,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             slab(
                 [centre_x - 0.19, 0.68, 2.40],
                 [centre_x + 0.19, 0.74, 2.80],
-                CABINET_DOOR,
+                CABINET_BLUE,
                 furniture,
             ),
         );
@@ -447,7 +454,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                 Vec3::new(handle_x, 0.60, 2.46),
                 Vec3::new(handle_x, 0.60, 2.74),
                 0.022,
-                HANDLE,
+                CABINET_METAL,
                 furniture,
             ),
         );
@@ -461,23 +468,23 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     // Shell in the hinge frame: cavity x 0..0.52 behind the door (+y), control panel x 0.52..0.69.
     world.add_part(
         shell,
-        slab([0.0, 0.0, 0.165], [0.69, 0.44, 0.185], STEEL, appliance),
+        slab([0.0, 0.0, 0.165], [0.69, 0.44, 0.185], MICRO_BLACK, appliance),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.0, -0.185], [0.69, 0.44, -0.165], STEEL, appliance),
+        slab([0.0, 0.0, -0.185], [0.69, 0.44, -0.165], MICRO_BLACK, appliance),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.0, -0.165], [0.02, 0.44, 0.165], STEEL, appliance),
+        slab([0.0, 0.0, -0.165], [0.02, 0.44, 0.165], MICRO_BLACK, appliance),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.42, -0.165], [0.69, 0.44, 0.165], STEEL, appliance),
+        slab([0.0, 0.42, -0.165], [0.69, 0.44, 0.165], MICRO_BLACK, appliance),
     );
     world.add_part(
         shell,
-        slab([0.52, 0.0, -0.165], [0.69, 0.42, 0.165], DARK, appliance),
+        slab([0.52, 0.0, -0.165], [0.69, 0.42, 0.165], MICRO_BLACK, appliance),
     );
     let door = moving_at(world, hinge, mw_rot);
     world.add_part(
@@ -485,7 +492,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         slab(
             [0.0, -0.05, -0.185],
             [0.518, -0.002, 0.185],
-            GLASS,
+            MICRO_BLACK,
             object_ids::MICROWAVE_DOOR,
         )
         .with_mass(0.8 * MICROWAVE_DOOR_MASS_KG),
@@ -499,7 +506,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             h - Vec3::new(0.0, 0.0, 0.13),
             h + Vec3::new(0.0, 0.0, 0.13),
             0.02,
-            HANDLE,
+            MICRO_METAL,
             handle_id,
         )
         .with_mass(handle_mass),
@@ -511,7 +518,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                 Vec3::new(h.x, -0.05, z),
                 Vec3::new(h.x, h.y, z),
                 0.015,
-                HANDLE,
+                MICRO_METAL,
                 handle_id,
             )
             .with_mass(handle_mass),
@@ -548,7 +555,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             Part::scene(
                 Geometry::Cuboid { half_extents: bar },
                 Vec3::new(0.0, 0.0, KNOB_BAR_Z_M),
-                KNOB_PAINT,
+                OVEN_METAL,
                 object_id,
             )
             .with_mass(mass),
@@ -562,7 +569,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                     radius: KNOB_DISC_M[0],
                 },
                 Vec3::new(0.0, 0.0, KNOB_DISC_M[2]),
-                KNOB_PAINT,
+                OVEN_METAL,
                 object_id,
             )
             .rotated(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2))
@@ -632,7 +639,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
             half_height: 0.5 * (base_back - base_front),
             radius: SWITCH_BASE_RADIUS_M,
         },
-        Paint::matte(0.9, 0.9, 0.88),
+        OVEN_METAL,
         object_ids::LIGHT_SWITCH,
     );
     let switch_body = moving_at(world, pivot, Quat::IDENTITY);
@@ -647,7 +654,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                 centre - axis * SWITCH_LEVER_HALF_M,
                 centre + axis * SWITCH_LEVER_HALF_M,
                 SWITCH_LEVER_RADIUS_M,
-                SWITCH_PAINT,
+                OVEN_METAL,
                 object_ids::LIGHT_SWITCH,
             )
             .with_mass(SWITCH_MASS_KG)
@@ -663,7 +670,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         switch_body,
         glam::Affine3A::from_rotation_translation(lever_rotation, lever_position),
         &lever_geometry,
-        SWITCH_PAINT,
+        OVEN_METAL,
         object_ids::LIGHT_SWITCH,
     );
     // A hub at the pivot that only adds mass (hidden behind the base disc; not in the XML).
@@ -677,7 +684,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                     radius: 0.015,
                 },
                 Vec3::ZERO,
-                SWITCH_PAINT,
+                OVEN_METAL,
                 object_ids::LIGHT_SWITCH,
             )
             .with_mass(0.2 * SWITCH_MASS_KG)
@@ -703,7 +710,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         Part::scene(
             Geometry::Cuboid { half_extents: half },
             Vec3::ZERO,
-            CABINET_DOOR,
+            CABINET_BLUE,
             object_ids::SLIDE_DOOR,
         )
         .with_mass(0.8 * SLIDE_DOOR_MASS_KG),
@@ -718,7 +725,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                 radius: SLIDE_HANDLE_RADIUS_M,
             },
             hc,
-            HANDLE,
+            CABINET_METAL,
             slide_id,
         )
         .rotated(Quat::from_rotation_x(std::f32::consts::FRAC_PI_2))
@@ -731,7 +738,7 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
                 Vec3::new(hc.x, -half.y, z),
                 Vec3::new(hc.x, hc.y, z),
                 0.012,
-                HANDLE,
+                CABINET_METAL,
                 slide_id,
             )
             .with_mass(0.05 * SLIDE_DOOR_MASS_KG),
