@@ -1107,3 +1107,53 @@ pub fn microwave_handle_at(q: f32) -> Vec3 {
     Vec3::from(MICROWAVE_HINGE_M)
         + Quat::from_rotation_z(MICROWAVE_YAW_RAD + q) * Vec3::from(MICROWAVE_HANDLE_IN_DOOR_M)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Distance along `dir` from `origin` to the nearest scene collider of a built kitchen.
+    fn first_hit(world: &World, origin: Vec3, dir: Vec3) -> Option<f32> {
+        let ray = Ray::new(origin, dir);
+        world
+            .colliders
+            .iter()
+            .filter(|(_, c)| c.collision_groups() == groups::SCENE_PARTS)
+            .filter_map(|(_, c)| c.shape().cast_ray(c.position(), &ray, 10.0, true))
+            .reduce(f32::min)
+    }
+
+    #[test]
+    fn the_stove_is_open_between_its_top_and_the_hood() {
+        let mut world = World::new(0.002, 4);
+        build_kitchen(&mut world);
+        let top = STOVE_TOP_COUNTER_Z_M;
+        let hood_bottom = HOOD_BOX_M.0[2];
+        // Above the stove's middle and the back burners 4 and 3 (burners 1 and 2 are in front of
+        // the hood).
+        for [x, y] in [[0.0, 0.9], BURNER_XY_M[3], BURNER_XY_M[2]] {
+            let at = Vec3::new(x, y, 1.9);
+            let down = first_hit(&world, at, -Vec3::Z).expect("the stove top is below");
+            let up = first_hit(&world, at, Vec3::Z).expect("the hood is above");
+            assert!((at.z - down - top).abs() < 1e-4, "({x}, {y}): stove top at {}", at.z - down);
+            assert!((at.z + up - hood_bottom).abs() < 1e-4, "({x}, {y}): hood at {}", at.z + up);
+        }
+        // Between them nothing stands from the stove's front to the back wall's face.
+        let ahead = first_hit(&world, Vec3::new(0.0, 0.2, 1.9), Vec3::Y).expect("the back wall");
+        assert!((0.2 + ahead - BACK_WALL_M.0[1]).abs() < 1e-4, "back wall at y {}", 0.2 + ahead);
+    }
+
+    #[test]
+    fn the_knobs_and_the_switch_sit_on_the_hood_front() {
+        let (lo, hi) = HOOD_BOX_M;
+        for knob in [KNOB_TOP_M, KNOB_BOTTOM_M] {
+            let disc_back_y = knob[1] - (KNOB_DISC_M[2] - KNOB_DISC_M[1]);
+            assert!(disc_back_y <= lo[1] && lo[1] - disc_back_y < 0.003, "disc back at y {disc_back_y}");
+            assert!(lo[2] < knob[2] && knob[2] < hi[2]);
+        }
+        // The switch base's back face is 3 mm into the hood, as the XML's mesh is.
+        let base_back_y = SWITCH_PIVOT_M[1] + SWITCH_BASE_Y_M[1];
+        assert!((base_back_y - 0.6784).abs() < 5e-4 && base_back_y > lo[1]);
+        assert!(lo[2] < SWITCH_PIVOT_M[2] && SWITCH_PIVOT_M[2] < hi[2]);
+    }
+}

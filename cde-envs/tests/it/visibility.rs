@@ -7,7 +7,7 @@ use cde_envs::scripted_policy;
 
 use cde_envs::object_ids;
 
-use crate::common::{ALL_TASKS, random_action, renderer, rendering_env, rng};
+use crate::common::{ALL_TASKS, KITCHEN_TASKS, random_action, renderer, rendering_env, rng};
 
 /// The visibility threshold of the paper's gate p (pixels).
 const VISIBLE_PX: u32 = 20;
@@ -85,4 +85,59 @@ fn the_kettle_is_in_view_at_the_microwave_reset() {
         eprintln!("microwave reset seed {seed}: kettle covers {px} px of 84x84");
         assert!(px >= VISIBLE_PX, "seed {seed}: the kettle covers {px} px at reset");
     }
+}
+
+/// FrankaKitchen-v1's wrist camera starts below the hood, looking up at the stove: the hood (whose
+/// front carries the knobs and the switch), the light block under it and the walls are in view at
+/// every kitchen task's reset, the burners at the microwave task's (hand pitched down).
+#[test]
+fn the_hood_light_block_walls_and_burners_are_in_view_at_the_kitchen_resets() {
+    let parts = [
+        ("hood", object_ids::STOVE_HOOD),
+        ("light block", object_ids::LIGHT_BLOCK),
+        ("walls", object_ids::WALLS),
+    ];
+    for task in KITCHEN_TASKS {
+        let mut env = rendering_env(task);
+        for seed in [0, 3] {
+            env.reset(seed).unwrap();
+            let frame = renderer().render(&env.scene().unwrap()).unwrap();
+            let mut seen: Vec<(&str, u32)> = parts
+                .iter()
+                .map(|&(name, id)| (name, frame.mask_of(&[id]).count()))
+                .collect();
+            if task == "microwave" {
+                seen.push(("burners", frame.mask_of(&[object_ids::BURNERS]).count()));
+            }
+            eprintln!("{task} reset seed {seed}: px of 84x84 {seen:?}");
+            for (name, px) in seen {
+                assert!(px >= VISIBLE_PX, "{task} seed {seed}: the {name} covers {px} px at reset");
+            }
+        }
+    }
+}
+
+/// The sink and the faucet stand right of the stove, out of every scripted solve's view; the
+/// wrist camera meets them when random actions turn the hand that way (here in the microwave
+/// task's random episodes 1 and 5 of six, each with its own action seed).
+#[test]
+fn the_sink_and_the_faucet_come_into_view_in_random_microwave_rollouts() {
+    let mut env = rendering_env("microwave");
+    let (mut sink, mut faucet) = (0u32, 0u32);
+    for seed in 0..6 {
+        let mut actions = rng(seed);
+        env.reset(seed).unwrap();
+        for _ in 0..env.episode_steps() {
+            let step = env.step(&random_action(&mut actions)).unwrap();
+            if step.done() {
+                break;
+            }
+            let frame = renderer().render(&env.scene().unwrap()).unwrap();
+            sink = sink.max(frame.mask_of(&[object_ids::SINK]).count());
+            faucet = faucet.max(frame.mask_of(&[object_ids::FAUCET]).count());
+        }
+    }
+    eprintln!("six random microwave episodes: sink at most {sink} px, faucet at most {faucet} px");
+    assert!(sink >= VISIBLE_PX, "the sink covers at most {sink} px");
+    assert!(faucet >= VISIBLE_PX, "the faucet covers at most {faucet} px");
 }
