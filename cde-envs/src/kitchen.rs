@@ -872,10 +872,20 @@ fn build_counters(world: &mut World, room: RigidBodyHandle) {
 /// `WALLS`).
 fn build_walls(world: &mut World, room: RigidBodyHandle) {
     let walls = object_ids::WALLS;
-    world.add_part(room, slab_of(BACK_WALL_M, WALL_BLUE, walls));
-    world.add_part(room, slab_of(SIDE_WALL_M, WALL_BLUE, walls));
-    world.add_part(room, slab_of(BACK_SPLASH_M, WALL_WHITE, walls));
-    world.add_part(room, slab_of(SIDE_SPLASH_M, WALL_WHITE, walls));
+    for (wall, splash) in [(BACK_WALL_M, BACK_SPLASH_M), (SIDE_WALL_M, SIDE_SPLASH_M)] {
+        // The wall collides whole but is drawn above its backsplash only (the splash, thicker on
+        // both sides, hides the rest), so the renderer does not draw those pixels twice.
+        world.add_part(
+            room,
+            Part {
+                paint: None,
+                ..slab_of(wall, WALL_BLUE, walls)
+            },
+        );
+        let (lo, hi) = wall;
+        draw(world, room, slab([lo[0], lo[1], splash.1[2]], hi, WALL_BLUE, walls));
+        world.add_part(room, slab_of(splash, WALL_WHITE, walls));
+    }
 }
 
 /// The stove of [GR-xml] `oven_chain.xml` on the fixed body `room` (world frame): the oven body
@@ -932,12 +942,12 @@ fn build_stove(world: &mut World, room: RigidBodyHandle) {
             );
         }
     }
-    // Burners: a metal rim ring around a black plate, drawn 1 and 2 mm above the stove top.
+    // Burners: a metal rim ring around a black plate, drawn as 1 mm discs on the stove top (thin,
+    // so that their sides cost the renderer next to nothing).
     let top = STOVE_TOP_COUNTER_Z_M;
     for xy in BURNER_XY_M {
-        let z0 = top - 0.015;
-        add_disc(world, room, xy, BURNER_RIM_RADIUS_M, [z0, top + 0.001], OVEN_METAL, object_ids::BURNERS);
-        add_disc(world, room, xy, BURNER_PLATE_RADIUS_M, [z0, top + 0.002], OVEN_BLACK, object_ids::BURNERS);
+        add_disc(world, room, xy, BURNER_RIM_RADIUS_M, [top, top + 0.001], OVEN_METAL, object_ids::BURNERS);
+        add_disc(world, room, xy, BURNER_PLATE_RADIUS_M, [top + 0.001, top + 0.002], OVEN_BLACK, object_ids::BURNERS);
     }
     // Hood: collides as its collision box; drawn as a box open below, closed by the light block.
     let hood = object_ids::STOVE_HOOD;
