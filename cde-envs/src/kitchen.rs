@@ -115,6 +115,17 @@ const SWITCH_ARMATURE: f32 = 0.001;
 const SWITCH_MASS_KG: f32 = 0.05;
 
 // ---- Slide cabinet [RPL-assets slidecabinet, GR-xml] ----
+/// The cabinet the door slides on: body `slide` (at desk + (0.4, 0.3, 2.6)), its five boxes in the
+/// world (bottom, the solid block on the right the door slides over, top, left side, back), drawn
+/// in `M_slide_blue` and colliding as their `slide_collision` copies. The shelf between them, x
+/// -0.148..0.298, is open behind the door: opening the door shows it.
+const SLIDE_CABINET_M: [([f32; 3], [f32; 3]); 5] = [
+    ([-0.148, 0.75, 2.40], [0.298, 1.35, 2.44]),
+    ([0.298, 0.75, 2.40], [0.75, 1.35, 2.80]),
+    ([-0.148, 0.75, 2.76], [0.298, 1.35, 2.80]),
+    ([-0.148, 0.75, 2.44], [-0.104, 1.35, 2.76]),
+    ([-0.11, 1.302, 2.44], [0.31, 1.35, 2.76]),
+];
 /// Sliding door body (world, m).
 pub const SLIDE_DOOR_M: [f32; 3] = [0.075, 0.730, 2.60];
 /// Door panel half-extents (m).
@@ -413,16 +424,11 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     build_walls(world, room);
     // Stove, burners and hood: the knobs and the light switch sit on the hood's front.
     build_stove(world, room);
-    // Upper cabinets: slide cabinet carcass (right) and hinge cabinet with fixed doors (left).
-    world.add_part(
-        room,
-        slab(
-            [-0.16, 0.765, 2.40],
-            [0.76, WALL_Y_M, 2.80],
-            CABINET_BLUE,
-            furniture,
-        ),
-    );
+    // Upper cabinets: the slide cabinet's shelf and block (right) and the hinge cabinet with
+    // fixed doors (left).
+    for corners in SLIDE_CABINET_M {
+        world.add_part(room, slab_of(corners, CABINET_BLUE, furniture));
+    }
     world.add_part(
         room,
         slab(
@@ -1151,6 +1157,29 @@ mod tests {
         // Between them nothing stands from the stove's front to the back wall's face.
         let ahead = first_hit(&world, Vec3::new(0.0, 0.2, 1.9), Vec3::Y).expect("the back wall");
         assert!((0.2 + ahead - BACK_WALL_M.0[1]).abs() < 1e-4, "back wall at y {}", 0.2 + ahead);
+    }
+
+    #[test]
+    fn the_slide_cabinet_is_an_open_shelf_behind_its_door() {
+        let mut world = World::new(0.002, 4);
+        let kitchen = build_kitchen(&mut world);
+        // Fixed furniture only: through where the closed door stands, a ray meets the shelf's back.
+        let fixed: Vec<_> = world
+            .colliders
+            .iter()
+            .filter(|(_, c)| c.parent().is_some_and(|b| b != kitchen.slide_body))
+            .map(|(h, _)| h)
+            .collect();
+        let ray = Ray::new(Vec3::new(0.1, 0.5, 2.6), Vec3::Y);
+        let hit = fixed
+            .iter()
+            .filter_map(|&h| {
+                let c = &world.colliders[h];
+                c.shape().cast_ray(c.position(), &ray, 10.0, true)
+            })
+            .reduce(f32::min)
+            .expect("the shelf's back");
+        assert!((0.5 + hit - SLIDE_CABINET_M[4].0[1]).abs() < 1e-4, "shelf back at y {}", 0.5 + hit);
     }
 
     #[test]
