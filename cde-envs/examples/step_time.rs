@@ -32,7 +32,10 @@ struct Args {
 
 /// CPU time of the whole process, all threads (`CLOCK_PROCESS_CPUTIME_ID`).
 fn process_cpu_time() -> Duration {
-    let mut time = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut time = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: `time` is a valid, writable timespec and the clock exists on Linux.
     let status = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut time) };
     assert_eq!(status, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
@@ -52,7 +55,11 @@ fn main() -> cde_core::Result<()> {
                 .map_err(|e| cde_core::Error::Env(Box::new(e)))?,
         ))
     };
-    let cfg = if args.no_render { EnvConfig::without_render() } else { EnvConfig::default() };
+    let cfg = if args.no_render {
+        EnvConfig::without_render()
+    } else {
+        EnvConfig::default()
+    };
     let (mut all_cpu, mut all_steps) = (Duration::ZERO, 0u64);
     for task in args.tasks.split(',') {
         let mut env = make_env(task, &cfg, renderer.clone())?;

@@ -117,8 +117,9 @@ const SWITCH_MASS_KG: f32 = 0.05;
 // ---- Slide cabinet [RPL-assets slidecabinet, GR-xml] ----
 /// The cabinet the door slides on: body `slide` (at desk + (0.4, 0.3, 2.6)), its five boxes in the
 /// world (bottom, the solid block on the right the door slides over, top, left side, back), drawn
-/// in `M_slide_blue` and colliding as their `slide_collision` copies. The shelf between them, x
-/// -0.148..0.298, is open behind the door: opening the door shows it.
+/// in `M_slide_blue` and colliding as their `slide_collision` copies (the back's copy is 1 cm
+/// narrower each side; here it collides as drawn). The shelf between them, x -0.148..0.298, is open
+/// behind the door: opening the door shows it.
 const SLIDE_CABINET_M: [([f32; 3], [f32; 3]); 5] = [
     ([-0.148, 0.75, 2.40], [0.298, 1.35, 2.44]),
     ([0.298, 0.75, 2.40], [0.75, 1.35, 2.80]),
@@ -166,7 +167,12 @@ const OVEN_HANDLE_STANDOFF_M: [f32; 5] = [-0.2, 0.199, 0.0979, 0.018, 0.03];
 /// (black, radius 0.118, top z 1.6133) and `stoverim` meshes (metal rings, radius 0.135, top z
 /// 1.6172, within 4 mm of these centres) sit in holes of the `oventop` mesh; the red `oven_burner`
 /// cylinders under the plates are left out.
-const BURNER_XY_M: [[f32; 2]; 4] = [[0.221, 0.3389], [-0.225, 0.3389], [0.219, 0.7799], [-0.222, 0.7799]];
+const BURNER_XY_M: [[f32; 2]; 4] = [
+    [0.221, 0.3389],
+    [-0.225, 0.3389],
+    [0.219, 0.7799],
+    [-0.222, 0.7799],
+];
 /// Burner plate and rim radii (m).
 const BURNER_PLATE_RADIUS_M: f32 = 0.118;
 const BURNER_RIM_RADIUS_M: f32 = 0.135;
@@ -232,8 +238,9 @@ const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32);
 /// 1.57), size (0.463, 1.08, 0.03)), both drawn and colliding.
 const LEFT_COUNTER_BASE_M: ([f32; 3], [f32; 3]) = ([-1.42, -0.82, 0.003], [-0.5, 1.32, 1.557]);
 const LEFT_COUNTER_TOP_M: ([f32; 3], [f32; 3]) = ([-1.418, -0.838, 1.54], [-0.492, 1.322, 1.6]);
-/// The sink cabinet right of the stove: the base box (pos (0.907, -0.045, 0.71), size (0.304,
-/// 0.606, 0.71)), the basin's floor; the cabinet is drawn blue as the `cabinetbase` mesh is.
+/// The sink cabinet right of the stove: the base collision box (pos (0.907, -0.045, 0.71), size
+/// (0.304, 0.606, 0.71)), whose top (z 1.42) the basin stands on; drawn blue as the `cabinetbase`
+/// mesh is.
 const SINK_CABINET_M: ([f32; 3], [f32; 3]) = ([0.503, 0.099, 0.0], [1.111, 1.311, 1.42]);
 /// The marble rims around the basin hole (x 0.6..1.008, y 0.172..0.985): the four counter-top
 /// collision boxes at z 1.57 (size z 0.03), drawn as the `countertop` mesh is.
@@ -260,6 +267,7 @@ const DRAWER_HANDLE_Z_M: [f32; 2] = [1.39, 1.14];
 /// The faucet: the XML's eight primitives (all drawn and colliding), in the world, each
 /// `(kind, centre, axis, radius, half-length)`: a spout tip, the spout down from the arch, the
 /// arch, the riser, its foot, and the tap (two cylinders and the lever).
+#[rustfmt::skip]
 const FAUCET: [(FaucetPart, [f32; 3], Axis, f32, f32); 8] = [
     (FaucetPart::Cylinder, [0.8, 0.835, 1.83], Axis::Z, 0.035, 0.05),
     (FaucetPart::Capsule, [0.8, 0.835, 1.92], Axis::Z, 0.025, 0.08),
@@ -474,23 +482,48 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     // Shell in the hinge frame: cavity x 0..0.52 behind the door (+y), control panel x 0.52..0.69.
     world.add_part(
         shell,
-        slab([0.0, 0.0, 0.165], [0.69, 0.44, 0.185], MICRO_BLACK, appliance),
+        slab(
+            [0.0, 0.0, 0.165],
+            [0.69, 0.44, 0.185],
+            MICRO_BLACK,
+            appliance,
+        ),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.0, -0.185], [0.69, 0.44, -0.165], MICRO_BLACK, appliance),
+        slab(
+            [0.0, 0.0, -0.185],
+            [0.69, 0.44, -0.165],
+            MICRO_BLACK,
+            appliance,
+        ),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.0, -0.165], [0.02, 0.44, 0.165], MICRO_BLACK, appliance),
+        slab(
+            [0.0, 0.0, -0.165],
+            [0.02, 0.44, 0.165],
+            MICRO_BLACK,
+            appliance,
+        ),
     );
     world.add_part(
         shell,
-        slab([0.0, 0.42, -0.165], [0.69, 0.44, 0.165], MICRO_BLACK, appliance),
+        slab(
+            [0.0, 0.42, -0.165],
+            [0.69, 0.44, 0.165],
+            MICRO_BLACK,
+            appliance,
+        ),
     );
     world.add_part(
         shell,
-        slab([0.52, 0.0, -0.165], [0.69, 0.42, 0.165], MICRO_BLACK, appliance),
+        slab(
+            [0.52, 0.0, -0.165],
+            [0.69, 0.42, 0.165],
+            MICRO_BLACK,
+            appliance,
+        ),
     );
     let door = moving_at(world, hinge, mw_rot);
     world.add_part(
@@ -796,7 +829,15 @@ fn draw(world: &mut World, body: RigidBodyHandle, part: Part) {
 }
 
 /// A cylinder along world `z` from `z0` to `z1`, drawn only (on a body without rotation).
-fn add_disc(world: &mut World, body: RigidBodyHandle, xy: [f32; 2], radius: f32, z: [f32; 2], paint: Paint, id: u16) {
+fn add_disc(
+    world: &mut World,
+    body: RigidBodyHandle,
+    xy: [f32; 2],
+    radius: f32,
+    z: [f32; 2],
+    paint: Paint,
+    id: u16,
+) {
     world.add_visual(
         body,
         glam::Affine3A::from_rotation_translation(
@@ -825,7 +866,11 @@ fn build_counters(world: &mut World, room: RigidBodyHandle) {
     for wall in SINK_WALLS_M {
         world.add_part(room, slab_of(wall, COUNTER_METAL, object_ids::SINK));
     }
-    draw(world, room, slab_of(SINK_FLOOR_M, COUNTER_METAL, object_ids::SINK));
+    draw(
+        world,
+        room,
+        slab_of(SINK_FLOOR_M, COUNTER_METAL, object_ids::SINK),
+    );
     for z in DRAWER_HANDLE_Z_M {
         world.add_part(
             room,
@@ -868,8 +913,13 @@ fn build_counters(world: &mut World, room: RigidBodyHandle) {
         };
         world.add_part(
             room,
-            Part::scene(geometry, Vec3::from(centre), COUNTER_METAL, object_ids::FAUCET)
-                .rotated(axis.from_y()),
+            Part::scene(
+                geometry,
+                Vec3::from(centre),
+                COUNTER_METAL,
+                object_ids::FAUCET,
+            )
+            .rotated(axis.from_y()),
         );
     }
 }
@@ -889,7 +939,11 @@ fn build_walls(world: &mut World, room: RigidBodyHandle) {
             },
         );
         let (lo, hi) = wall;
-        draw(world, room, slab([lo[0], lo[1], splash.1[2]], hi, WALL_BLUE, walls));
+        draw(
+            world,
+            room,
+            slab([lo[0], lo[1], splash.1[2]], hi, WALL_BLUE, walls),
+        );
         world.add_part(room, slab_of(splash, WALL_WHITE, walls));
     }
 }
@@ -910,12 +964,16 @@ fn build_stove(world: &mut World, room: RigidBodyHandle) {
     );
     let (body_lo, body_hi) = OVEN_BODY_M;
     draw(world, room, slab_of(OVEN_BODY_M, OVEN_METAL, appliance));
-    draw(world, room, slab(
-                [body_lo[0], body_lo[1], body_hi[2]],
-                [body_hi[0], body_hi[1], STOVE_TOP_COUNTER_Z_M],
-                OVEN_BLACK,
-                appliance,
-            ));
+    draw(
+        world,
+        room,
+        slab(
+            [body_lo[0], body_lo[1], body_hi[2]],
+            [body_hi[0], body_hi[1], STOVE_TOP_COUNTER_Z_M],
+            OVEN_BLACK,
+            appliance,
+        ),
+    );
     draw(world, room, slab_of(OVEN_WINDOW_M, OVEN_BLACK, appliance));
     let [bar_x, bar_y, bar_r, bar_half] = OVEN_HANDLE_BAR_M;
     let [left_x, right_x, standoff_y, standoff_r, standoff_half] = OVEN_HANDLE_STANDOFF_M;
@@ -952,8 +1010,24 @@ fn build_stove(world: &mut World, room: RigidBodyHandle) {
     // so that their sides cost the renderer next to nothing).
     let top = STOVE_TOP_COUNTER_Z_M;
     for xy in BURNER_XY_M {
-        add_disc(world, room, xy, BURNER_RIM_RADIUS_M, [top, top + 0.001], OVEN_METAL, object_ids::BURNERS);
-        add_disc(world, room, xy, BURNER_PLATE_RADIUS_M, [top + 0.001, top + 0.002], OVEN_BLACK, object_ids::BURNERS);
+        add_disc(
+            world,
+            room,
+            xy,
+            BURNER_RIM_RADIUS_M,
+            [top, top + 0.001],
+            OVEN_METAL,
+            object_ids::BURNERS,
+        );
+        add_disc(
+            world,
+            room,
+            xy,
+            BURNER_PLATE_RADIUS_M,
+            [top + 0.001, top + 0.002],
+            OVEN_BLACK,
+            object_ids::BURNERS,
+        );
     }
     // Hood: collides as its collision box; drawn as a box open below, closed by the light block.
     let hood = object_ids::STOVE_HOOD;
@@ -976,7 +1050,11 @@ fn build_stove(world: &mut World, room: RigidBodyHandle) {
     for corners in hood_visuals {
         draw(world, room, slab_of(corners, OVEN_BLACK, hood));
     }
-    draw(world, room, slab_of(LIGHT_BLOCK_M, OVEN_BLOCK, object_ids::LIGHT_BLOCK));
+    draw(
+        world,
+        room,
+        slab_of(LIGHT_BLOCK_M, OVEN_BLOCK, object_ids::LIGHT_BLOCK),
+    );
 }
 
 /// The kettle standing on its burner at its reset pose.
@@ -1029,11 +1107,8 @@ fn build_kettle(world: &mut World) -> RigidBodyHandle {
         ))
         .with_mass(light),
     );
-    let (geometry, position, rotation) = crate::franka::capsule_between(
-        Vec3::new(-0.115, 0.0, hz),
-        Vec3::new(0.115, 0.0, hz),
-        0.02,
-    );
+    let (geometry, position, rotation) =
+        crate::franka::capsule_between(Vec3::new(-0.115, 0.0, hz), Vec3::new(0.115, 0.0, hz), 0.02);
     world.add_visual(
         body,
         glam::Affine3A::from_rotation_translation(rotation, position),
@@ -1058,7 +1133,10 @@ fn build_kettle(world: &mut World) -> RigidBodyHandle {
             },
         );
         // ... drawn as the XML's white post and its wood collar.
-        for (z, r, h, paint) in [(0.186, 0.02, 0.07, KETTLE_WHITE), (0.22, 0.022, 0.015, KETTLE_WOOD)] {
+        for (z, r, h, paint) in [
+            (0.186, 0.02, 0.07, KETTLE_WHITE),
+            (0.22, 0.022, 0.015, KETTLE_WOOD),
+        ] {
             let (geometry, position, rotation) = crate::franka::capsule_between(
                 Vec3::new(x, 0.0, z - h),
                 Vec3::new(x, 0.0, z + h),
@@ -1074,7 +1152,11 @@ fn build_kettle(world: &mut World) -> RigidBodyHandle {
         }
     }
     // Spout: the XML's collision cylinder (axis = R_y(2.25) z), drawn as it.
-    let spout_axis = Vec3::new(KETTLE_SPOUT_PITCH_RAD.sin(), 0.0, KETTLE_SPOUT_PITCH_RAD.cos());
+    let spout_axis = Vec3::new(
+        KETTLE_SPOUT_PITCH_RAD.sin(),
+        0.0,
+        KETTLE_SPOUT_PITCH_RAD.cos(),
+    );
     let [spout_r, spout_half] = KETTLE_SPOUT_M;
     world.add_part(
         body,
@@ -1151,12 +1233,24 @@ mod tests {
             let at = Vec3::new(x, y, 1.9);
             let down = first_hit(&world, at, -Vec3::Z).expect("the stove top is below");
             let up = first_hit(&world, at, Vec3::Z).expect("the hood is above");
-            assert!((at.z - down - top).abs() < 1e-4, "({x}, {y}): stove top at {}", at.z - down);
-            assert!((at.z + up - hood_bottom).abs() < 1e-4, "({x}, {y}): hood at {}", at.z + up);
+            assert!(
+                (at.z - down - top).abs() < 1e-4,
+                "({x}, {y}): stove top at {}",
+                at.z - down
+            );
+            assert!(
+                (at.z + up - hood_bottom).abs() < 1e-4,
+                "({x}, {y}): hood at {}",
+                at.z + up
+            );
         }
         // Between them nothing stands from the stove's front to the back wall's face.
         let ahead = first_hit(&world, Vec3::new(0.0, 0.2, 1.9), Vec3::Y).expect("the back wall");
-        assert!((0.2 + ahead - BACK_WALL_M.0[1]).abs() < 1e-4, "back wall at y {}", 0.2 + ahead);
+        assert!(
+            (0.2 + ahead - BACK_WALL_M.0[1]).abs() < 1e-4,
+            "back wall at y {}",
+            0.2 + ahead
+        );
     }
 
     #[test]
@@ -1179,7 +1273,11 @@ mod tests {
             })
             .reduce(f32::min)
             .expect("the shelf's back");
-        assert!((0.5 + hit - SLIDE_CABINET_M[4].0[1]).abs() < 1e-4, "shelf back at y {}", 0.5 + hit);
+        assert!(
+            (0.5 + hit - SLIDE_CABINET_M[4].0[1]).abs() < 1e-4,
+            "shelf back at y {}",
+            0.5 + hit
+        );
     }
 
     #[test]
@@ -1187,7 +1285,10 @@ mod tests {
         let (lo, hi) = HOOD_BOX_M;
         for knob in [KNOB_TOP_M, KNOB_BOTTOM_M] {
             let disc_back_y = knob[1] - (KNOB_DISC_M[2] - KNOB_DISC_M[1]);
-            assert!(disc_back_y <= lo[1] && lo[1] - disc_back_y < 0.003, "disc back at y {disc_back_y}");
+            assert!(
+                disc_back_y <= lo[1] && lo[1] - disc_back_y < 0.003,
+                "disc back at y {disc_back_y}"
+            );
             assert!(lo[2] < knob[2] && knob[2] < hi[2]);
         }
         // The switch base's back face is 3 mm into the hood, as the XML's mesh is.

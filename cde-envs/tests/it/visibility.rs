@@ -83,7 +83,10 @@ fn the_kettle_is_in_view_at_the_microwave_reset() {
         let frame = renderer().render(&env.scene().unwrap()).unwrap();
         let px = frame.mask_of(&[object_ids::KETTLE]).count();
         eprintln!("microwave reset seed {seed}: kettle covers {px} px of 84x84");
-        assert!(px >= VISIBLE_PX, "seed {seed}: the kettle covers {px} px at reset");
+        assert!(
+            px >= VISIBLE_PX,
+            "seed {seed}: the kettle covers {px} px at reset"
+        );
     }
 }
 
@@ -111,7 +114,10 @@ fn the_hood_light_block_walls_and_burners_are_in_view_at_the_kitchen_resets() {
             }
             eprintln!("{task} reset seed {seed}: px of 84x84 {seen:?}");
             for (name, px) in seen {
-                assert!(px >= VISIBLE_PX, "{task} seed {seed}: the {name} covers {px} px at reset");
+                assert!(
+                    px >= VISIBLE_PX,
+                    "{task} seed {seed}: the {name} covers {px} px at reset"
+                );
             }
         }
     }
@@ -139,5 +145,8 @@ fn the_sink_and_the_faucet_come_into_view_in_random_microwave_rollouts() {
     }
     eprintln!("six random microwave episodes: sink at most {sink} px, faucet at most {faucet} px");
     assert!(sink >= VISIBLE_PX, "the sink covers at most {sink} px");
-    assert!(faucet >= VISIBLE_PX, "the faucet covers at most {faucet} px");
+    assert!(
+        faucet >= VISIBLE_PX,
+        "the faucet covers at most {faucet} px"
+    );
 }
