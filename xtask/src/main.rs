@@ -355,13 +355,19 @@ fn run_plot(args: PlotArgs) -> Result<()> {
             println!("wrote {}", file.display());
         }
     }
+    // Heatmaps of one task share one extent, so that runs can be compared side by side.
+    let mut heatmaps = Vec::new();
     for run in &args.runs {
         let key = plot::RunKey::of_run(run)?;
-        let positions = plot::read_ee_positions(run)?;
+        heatmaps.push((run, plot::read_ee_positions(run)?, plot::read_concept_object(run), key));
+    }
+    for (run, positions, object, key) in &heatmaps {
+        let same_task = heatmaps.iter().filter(|h| h.3.task == key.task).map(|h| (h.1.as_slice(), h.2.as_ref()));
+        let bounds = plot::heatmap_bounds(same_task);
         let name = run.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
         let out = args.out.join(format!("heatmap_{name}.png"));
-        let object = plot::read_concept_object(run);
-        plot::plot_heatmap(&positions, &format!("{} / {} — end-effector positions", key.task, key.label()), &out, object.as_ref())?;
+        let title = format!("{} / {} — end-effector positions", key.task, key.label());
+        plot::plot_heatmap(positions, &title, &out, object.as_ref(), Some(bounds))?;
         println!("wrote {}", out.display());
     }
     Ok(())

@@ -289,21 +289,20 @@ pub fn read_concept_object(run_dir: &Path) -> Option<ConceptObject> {
     serde_json::from_str(&text).ok()
 }
 
-/// The paper's exploration heatmap: top-down (x, y) histograms of the end-effector positions
-/// visited in the first, middle and last third of training (early, middle, late stage), side by
-/// side, on one colour scale per panel, with the concept object marked where it is known.
-pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path, object: Option<&ConceptObject>) -> Result<()> {
-    const BINS: usize = 40;
-    if positions.is_empty() {
-        bail!("no end-effector positions to plot");
-    }
-    let last = positions.iter().map(|p| p.0).fold(0.0, f64::max);
+/// The (x, y) extent of a heatmap: `(lo, hi)` per axis, in metres.
+pub type HeatmapBounds = ([f64; 2], [f64; 2]);
+
+/// The smallest [`HeatmapBounds`] holding the end-effector positions and the concept object of
+/// every run given, so that runs drawn on them can be compared panel by panel.
+pub fn heatmap_bounds<'a>(runs: impl IntoIterator<Item = (&'a [(f64, [f64; 3])], Option<&'a ConceptObject>)>) -> HeatmapBounds {
     let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
-    let marked = object.map(|o| [o.position_m[0], o.position_m[1], o.position_m[2]]);
-    for p in positions.iter().map(|(_, p)| p).chain(marked.as_ref()) {
-        for axis in 0..2 {
-            lo[axis] = lo[axis].min(p[axis]);
-            hi[axis] = hi[axis].max(p[axis]);
+    for (positions, object) in runs {
+        let marked = object.map(|o| [o.position_m[0], o.position_m[1], o.position_m[2]]);
+        for p in positions.iter().map(|(_, p)| p).chain(marked.as_ref()) {
+            for axis in 0..2 {
+                lo[axis] = lo[axis].min(p[axis]);
+                hi[axis] = hi[axis].max(p[axis]);
+            }
         }
     }
     for axis in 0..2 {
@@ -311,6 +310,27 @@ pub fn plot_heatmap(positions: &[(f64, [f64; 3])], title: &str, out: &Path, obje
             hi[axis] = lo[axis] + 1e-3;
         }
     }
+    (lo, hi)
+}
+
+/// The paper's exploration heatmap: top-down (x, y) histograms of the end-effector positions
+/// visited in the first, middle and last third of training (early, middle, late stage), side by
+/// side, on one colour scale per panel, with the concept object marked where it is known.
+/// `bounds` (from [`heatmap_bounds`] over several runs) puts runs on one extent; `None` fits this
+/// run's positions.
+pub fn plot_heatmap(
+    positions: &[(f64, [f64; 3])],
+    title: &str,
+    out: &Path,
+    object: Option<&ConceptObject>,
+    bounds: Option<HeatmapBounds>,
+) -> Result<()> {
+    const BINS: usize = 40;
+    if positions.is_empty() {
+        bail!("no end-effector positions to plot");
+    }
+    let last = positions.iter().map(|p| p.0).fold(0.0, f64::max);
+    let (lo, hi) = bounds.unwrap_or_else(|| heatmap_bounds([(positions, object)]));
     let root = BitMapBackend::new(out, (1200, 430)).into_drawing_area();
     let err = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {e}", out.display());
     root.fill(&WHITE).map_err(err)?;
@@ -427,11 +447,22 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let positions: Vec<_> = (0..300).map(|i| (i as f64, [(i as f64 * 0.01).sin() * 0.2, (i as f64 * 0.013).cos() * 0.2, 1.0])).collect();
         let out = dir.path().join("heatmap.png");
-        plot_heatmap(&positions, "microwave / cde", &out, None).unwrap();
+        plot_heatmap(&positions, "microwave / cde", &out, None, None).unwrap();
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
         let object = ConceptObject { name: "microwave door handle".into(), position_m: [0.5, 0.5, 1.6] };
         let marked = dir.path().join("marked.png");
-        plot_heatmap(&positions, "microwave / cde", &marked, Some(&object)).unwrap();
+        plot_heatmap(&positions, "microwave / cde", &marked, Some(&object), None).unwrap();
         assert_ne!(std::fs::read(&out).unwrap(), std::fs::read(&marked).unwrap(), "the object's marker is drawn");
+    }
+
+    #[test]
+    fn heatmap_bounds_hold_every_run_and_the_object() {
+        let near = [(1.0, [0.0, 0.1, 1.0]), (2.0, [0.2, 0.3, 1.0])];
+        let far = [(1.0, [-0.7, 0.2, 1.0])];
+        let object = ConceptObject { name: "handle".into(), position_m: [0.1, 0.6, 1.6] };
+        let (lo, hi) = heatmap_bounds([(&near[..], None), (&far[..], Some(&object))]);
+        assert_eq!((lo, hi), ([-0.7, 0.1], [0.2, 0.6]));
+        // One run alone gets its own, smaller extent.
+        assert_eq!(heatmap_bounds([(&near[..], None)]), ([0.0, 0.1], [0.2, 0.3]));
     }
 }

@@ -428,8 +428,11 @@ impl Workspace {
                 if physics_blowup {
                     eprintln!("warning: physics went non-finite in episode {}; the episode was cut", self.state.global_episode);
                 }
-                let stored = self.replay.finish_episode(episode.take().expect("an episode is open"))?;
-                let length = stored.num_steps() as f64;
+                // The row is logged before the episode is stored: a kill between the two leaves a
+                // row past the replay's last episode, which `--resume` truncates and redoes,
+                // instead of a stored episode without its row.
+                let finished = episode.take().expect("an episode is open");
+                let length = finished.num_steps() as f64;
                 self.state.global_episode += 1;
                 let mut row = vec![
                     ("frame".to_owned(), self.global_frame() as f64),
@@ -441,13 +444,15 @@ impl Workspace {
                     ("episode_success".to_owned(), f64::from(u8::from(episode_success))),
                     ("fps".to_owned(), length * f64::from(run.action_repeat) / episode_start.elapsed().as_secs_f64().max(1e-9)),
                     ("total_time".to_owned(), self.total_time_s()),
-                    ("buffer_size".to_owned(), self.replay.num_transitions() as f64),
+                    // Once stored (the capacity evicts whole episodes, far beyond CPU budgets).
+                    ("buffer_size".to_owned(), (self.replay.num_transitions() + finished.num_steps()) as f64),
                 ];
                 row.extend(measures.columns());
                 row.extend(metrics_sum.iter().map(|(name, total)| (name.clone(), total / metrics_count.max(1) as f64)));
                 timing.store_and_log += lap(&mut clock);
                 row.extend(std::mem::take(&mut timing).columns());
                 self.log_train(&row)?;
+                self.replay.finish_episode(finished)?;
                 (metrics_sum, metrics_count) = (Vec::new(), 0);
                 // The wall-clock budget is checked between episodes, so stopping loses no
                 // collected step and every invocation makes progress; the stop checkpoints below.
