@@ -685,19 +685,17 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
     let centre = Vec3::from(SWITCH_LEVER_CENTRE_M);
     let axis = Vec3::from(SWITCH_LEVER_AXIS);
     // The lever collides as the XML's collision capsule and is drawn as its visual capsule.
-    world.add_part(
+    collide(
+        world,
         switch_body,
-        Part {
-            paint: None,
-            ..rod(
-                centre - axis * SWITCH_LEVER_HALF_M,
-                centre + axis * SWITCH_LEVER_HALF_M,
-                SWITCH_LEVER_RADIUS_M,
-                OVEN_METAL,
-                object_ids::LIGHT_SWITCH,
-            )
-            .with_mass(SWITCH_MASS_KG)
-        },
+        rod(
+            centre - axis * SWITCH_LEVER_HALF_M,
+            centre + axis * SWITCH_LEVER_HALF_M,
+            SWITCH_LEVER_RADIUS_M,
+            OVEN_METAL,
+            object_ids::LIGHT_SWITCH,
+        )
+        .with_mass(SWITCH_MASS_KG),
     );
     let visual_centre = Vec3::from(SWITCH_LEVER_VISUAL_CENTRE_M);
     let (lever_geometry, lever_position, lever_rotation) = crate::franka::capsule_between(
@@ -713,21 +711,19 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
         object_ids::LIGHT_SWITCH,
     );
     // A hub at the pivot that only adds mass (hidden behind the base disc; not in the XML).
-    world.add_part(
+    collide(
+        world,
         switch_body,
-        Part {
-            paint: None,
-            ..Part::scene(
-                Geometry::Cylinder {
-                    half_height: 0.02,
-                    radius: 0.015,
-                },
-                Vec3::ZERO,
-                OVEN_METAL,
-                object_ids::LIGHT_SWITCH,
-            )
-            .with_mass(0.2 * SWITCH_MASS_KG)
-        },
+        Part::scene(
+            Geometry::Cylinder {
+                half_height: 0.02,
+                radius: 0.015,
+            },
+            Vec3::ZERO,
+            OVEN_METAL,
+            object_ids::LIGHT_SWITCH,
+        )
+        .with_mass(0.2 * SWITCH_MASS_KG),
     );
     let switch = articulate(
         world,
@@ -813,6 +809,18 @@ pub fn build_kitchen(world: &mut World) -> Kitchen {
 /// A box given by its corners (see [`slab`]) as a tuple.
 fn slab_of(corners: ([f32; 3], [f32; 3]), paint: Paint, object_id: u16) -> Part {
     slab(corners.0, corners.1, paint, object_id)
+}
+
+/// Adds a part as a collider only, undrawn (a collision geom of the XML drawn by other parts,
+/// or none): the twin of [`draw`].
+fn collide(world: &mut World, body: RigidBodyHandle, part: Part) {
+    world.add_part(
+        body,
+        Part {
+            paint: None,
+            ..part
+        },
+    );
 }
 
 /// Draws a part without a collider (a visual-only geom of the XML).
@@ -931,13 +939,7 @@ fn build_walls(world: &mut World, room: RigidBodyHandle) {
     for (wall, splash) in [(BACK_WALL_M, BACK_SPLASH_M), (SIDE_WALL_M, SIDE_SPLASH_M)] {
         // The wall collides whole but is drawn above its backsplash only (the splash, thicker on
         // both sides, hides the rest), so the renderer does not draw those pixels twice.
-        world.add_part(
-            room,
-            Part {
-                paint: None,
-                ..slab_of(wall, WALL_BLUE, walls)
-            },
-        );
+        collide(world, room, slab_of(wall, WALL_BLUE, walls));
         let (lo, hi) = wall;
         draw(
             world,
@@ -955,13 +957,7 @@ fn build_walls(world: &mut World, room: RigidBodyHandle) {
 fn build_stove(world: &mut World, room: RigidBodyHandle) {
     let appliance = object_ids::APPLIANCE;
     // Oven: collides as its collision box, drawn as the metal body with the black top.
-    world.add_part(
-        room,
-        Part {
-            paint: None,
-            ..slab_of(OVEN_BOX_M, OVEN_METAL, appliance)
-        },
-    );
+    collide(world, room, slab_of(OVEN_BOX_M, OVEN_METAL, appliance));
     let (body_lo, body_hi) = OVEN_BODY_M;
     draw(world, room, slab_of(OVEN_BODY_M, OVEN_METAL, appliance));
     draw(
@@ -1031,13 +1027,7 @@ fn build_stove(world: &mut World, room: RigidBodyHandle) {
     }
     // Hood: collides as its collision box; drawn as a box open below, closed by the light block.
     let hood = object_ids::STOVE_HOOD;
-    world.add_part(
-        room,
-        Part {
-            paint: None,
-            ..slab_of(HOOD_BOX_M, OVEN_BLACK, hood)
-        },
-    );
+    collide(world, room, slab_of(HOOD_BOX_M, OVEN_BLACK, hood));
     let ([x0, y0, z0], [x1, y1, z1]) = HOOD_DRAWN_M;
     let [opening_x, opening_y] = HOOD_OPENING_M;
     let ceiling = LIGHT_BLOCK_M.1[2];
@@ -1118,19 +1108,17 @@ fn build_kettle(world: &mut World) -> RigidBodyHandle {
     );
     for x in [-KETTLE_POST_X_M, KETTLE_POST_X_M] {
         // Collision post (invisible) ...
-        world.add_part(
+        collide(
+            world,
             body,
-            Part {
-                paint: None,
-                ..free(rod(
-                    Vec3::new(x, 0.0, 0.18 - 0.06),
-                    Vec3::new(x, 0.0, 0.18 + 0.06),
-                    0.023,
-                    KETTLE_WHITE,
-                    id,
-                ))
-                .with_mass(light)
-            },
+            free(rod(
+                Vec3::new(x, 0.0, 0.18 - 0.06),
+                Vec3::new(x, 0.0, 0.18 + 0.06),
+                0.023,
+                KETTLE_WHITE,
+                id,
+            ))
+            .with_mass(light),
         );
         // ... drawn as the XML's white post and its wood collar.
         for (z, r, h, paint) in [

@@ -444,7 +444,8 @@ impl Workspace {
                     ("episode_success".to_owned(), f64::from(u8::from(episode_success))),
                     ("fps".to_owned(), length * f64::from(run.action_repeat) / episode_start.elapsed().as_secs_f64().max(1e-9)),
                     ("total_time".to_owned(), self.total_time_s()),
-                    // Once stored (the capacity evicts whole episodes, far beyond CPU budgets).
+                    // The size once this episode is stored; exact until `replay_buffer_size` starts
+                    // evicting whole episodes.
                     ("buffer_size".to_owned(), (self.replay.num_transitions() + finished.num_steps()) as f64),
                 ];
                 row.extend(measures.columns());
