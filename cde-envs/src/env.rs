@@ -196,7 +196,12 @@ impl TaskEnv {
             &self.episode.tw.franka,
             &self.cfg.camera,
         );
-        Some(scene(&self.episode.tw.world, &ctx.meshes, camera))
+        Some(scene(
+            &self.episode.tw.world,
+            &ctx.meshes,
+            camera,
+            self.cfg.camera.render_quality,
+        ))
     }
 
     pub(crate) fn render_context(&self) -> Option<&RenderContext> {

@@ -6,7 +6,9 @@ mod camera;
 mod errors;
 mod ids;
 mod projection;
+mod lighting;
 mod shading;
+mod texture;
 
 use std::sync::OnceLock;
 
