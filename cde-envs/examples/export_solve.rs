@@ -7,9 +7,7 @@
 //! cargo run --release -p cde-envs --example export_solve -- --task all --out target/mujoco_check
 //! ```
 //!
-//! Layout: `{out}/{task}/frames.json`, `{out}/{task}/frame_{k:02}_rgb.png` (RGB, the default
-//! `render_quality = "textured"`), `{out}/{task}/frame_{k:02}_rgb_flat.png` (the same scene as
-//! `"flat"` draws it) and
+//! Layout: `{out}/{task}/frames.json`, `{out}/{task}/frame_{k:02}_rgb.png` (RGB) and
 //! `{out}/{task}/frame_{k:02}_ids.png` (8-bit grey, the raw object id of each pixel, see
 //! `cde_envs::object_ids`; row 0 at the top). Joint angles are in the standard Panda convention
 //! (`PrivilegedState::arm_q_rad`); the kitchen XML's joint 6 and 7 zeros differ (the script
@@ -21,7 +19,7 @@ use std::sync::Arc;
 
 use cde_core::{Env, TaskSpec};
 use cde_envs::{EnvConfig, PrivilegedState, make_env, scripted_policy};
-use cde_render::{Lighting, Renderer, RendererBuilder, Scene, Texture};
+use cde_render::{Renderer, RendererBuilder, Scene};
 use clap::Parser;
 use serde_json::{Value, json};
 
@@ -83,7 +81,6 @@ fn frame_json(k: usize, step: usize, record: &Record, stem: &str) -> Value {
             "far_m": cam.far,
         },
         "rgb_png": format!("{stem}_rgb.png"),
-        "rgb_flat_png": format!("{stem}_rgb_flat.png"),
         "ids_png": format!("{stem}_ids.png"),
     })
 }
@@ -96,16 +93,6 @@ fn write_ids(path: &Path, frame: &cde_render::Frame) -> cde_core::Result<()> {
         })?;
     }
     grey.save_png(path)
-}
-
-/// The scene as `render_quality = "flat"` draws it: the default light, no textures.
-fn flat(scene: &Scene) -> Scene {
-    let mut flat = scene.clone();
-    flat.lighting = Lighting::default();
-    for instance in &mut flat.instances {
-        instance.material.texture = Texture::None;
-    }
-    flat
 }
 
 fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()> {
@@ -149,11 +136,6 @@ fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()
             .render(&records[i].scene)
             .map_err(|e| cde_core::Error::Env(Box::new(e)))?;
         frame.rgb.save_png(dir.join(format!("{stem}_rgb.png")))?;
-        renderer
-            .render(&flat(&records[i].scene))
-            .map_err(|e| cde_core::Error::Env(Box::new(e)))?
-            .rgb
-            .save_png(dir.join(format!("{stem}_rgb_flat.png")))?;
         write_ids(&dir.join(format!("{stem}_ids.png")), &frame)?;
         frames.push(frame_json(k, i, &records[i], &stem));
     }

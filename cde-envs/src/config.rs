@@ -86,21 +86,6 @@ impl WorkspaceBox {
     }
 }
 
-/// How the wrist camera's frames are shaded.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RenderQuality {
-    /// The reference scene's lights (MuJoCo's headlight and the model's directional and spot
-    /// lights: the kitchen's three directional lights and its hood light, robosuite's one light)
-    /// and procedural textures standing in for its texture images (metal, marble, wood, floor
-    /// tiles, ceramic).
-    #[default]
-    Textured,
-    /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), slightly
-    /// cheaper to render.
-    Flat,
-}
-
 /// The wrist camera (robosuite/PSL `eye_in_hand` [RS14 robot.xml, PSL's kitchen `chain0.xml`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -117,8 +102,6 @@ pub struct CameraConfig {
     pub far_m: f32,
     /// Camera position in the hand frame (m): 5 cm along the hand's `x`, as `eye_in_hand`.
     pub offset_in_hand_m: [f32; 3],
-    /// Lights and textures of the reference scene, or the flat look.
-    pub render_quality: RenderQuality,
 }
 
 impl Default for CameraConfig {
@@ -130,7 +113,6 @@ impl Default for CameraConfig {
             near_m: 0.01,
             far_m: 4.0,
             offset_in_hand_m: [0.05, 0.0, 0.0],
-            render_quality: RenderQuality::default(),
         }
     }
 }

@@ -196,12 +196,7 @@ impl TaskEnv {
             &self.episode.tw.franka,
             &self.cfg.camera,
         );
-        Some(scene(
-            &self.episode.tw.world,
-            &ctx.meshes,
-            camera,
-            self.cfg.camera.render_quality,
-        ))
+        Some(scene(&self.episode.tw.world, &ctx.meshes, camera))
     }
 
     pub(crate) fn render_context(&self) -> Option<&RenderContext> {

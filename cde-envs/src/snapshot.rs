@@ -3,12 +3,10 @@
 
 use std::sync::Arc;
 
-use cde_render::{
-    Camera, Instance, Lighting, Material, MeshDesc, MeshId, Renderer, Scene, Texture,
-};
+use cde_render::{Camera, Instance, Light, Material, MeshDesc, MeshId, Renderer, Scene};
 use glam::{Affine3A, Mat3A, Mat4, Vec3};
 
-use crate::config::{CameraConfig, RenderQuality};
+use crate::config::CameraConfig;
 use crate::error::Result;
 use crate::franka::Franka;
 use crate::kinematics::link7_from_hand;
@@ -113,15 +111,8 @@ pub(crate) fn wrist_camera(world: &World, franka: &Franka, cfg: &CameraConfig) -
     }
 }
 
-/// One frame's scene of a world: with `Textured`, the world's lights and its paints' textures;
-/// with `Flat`, the default light and flat colours.
-pub(crate) fn scene(
-    world: &World,
-    meshes: &MeshTable,
-    camera: Camera,
-    quality: RenderQuality,
-) -> Scene {
-    let textured = quality == RenderQuality::Textured;
+/// One frame's scene of a world.
+pub(crate) fn scene(world: &World, meshes: &MeshTable, camera: Camera) -> Scene {
     let mut instances = Vec::with_capacity(world.visuals.len());
     for visual in &world.visuals {
         let body = pose_to_affine(&world.body_pose(visual.body));
@@ -131,11 +122,6 @@ pub(crate) fn scene(
         let material = Material {
             color: visual.paint.color,
             specular: visual.paint.specular,
-            texture: if textured {
-                visual.paint.texture
-            } else {
-                Texture::None
-            },
         };
         instances.push(Instance::new(
             mesh,
@@ -147,11 +133,7 @@ pub(crate) fn scene(
     Scene {
         instances,
         camera,
-        lighting: if textured {
-            world.lighting.clone()
-        } else {
-            Lighting::default()
-        },
+        light: Light::default(),
     }
 }
 

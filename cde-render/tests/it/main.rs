@@ -6,9 +6,7 @@ mod camera;
 mod errors;
 mod ids;
 mod projection;
-mod lighting;
 mod shading;
-mod texture;
 
 use std::sync::OnceLock;
 
