@@ -255,6 +255,16 @@ def iou(a, b):
     return float(np.logical_and(a, b).sum() / union) if union else float("nan")
 
 
+def mean_abs_diff(a, b):
+    """Mean absolute difference of two RGB images, in 8-bit levels over all channels."""
+    return float(np.abs(a.astype(np.float32) - b.astype(np.float32)).mean())
+
+
+def luma(rgb):
+    """Mean luminance (Rec. 601), 8-bit levels."""
+    return float((rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)).mean())
+
+
 def tint(rgb, mask):
     out = rgb.astype(np.float32)
     out[mask] = out[mask] * 0.45 + np.array([0, 255, 0]) * 0.55
@@ -306,7 +316,7 @@ def run_task(task, export_dir, img_dir, models):
         camera = "eye_in_hand"
         concept_geoms, robot_geoms = kitchen_concept_geoms(model, task), kitchen_robot_geoms(model)
         opt = scene_option(robosuite_groups=False)
-    rows, top, bottom, masks, masks_near, labels = [], [], [], [], [], []
+    rows, top, bottom, masks, masks_near, labels, plain = [], [], [], [], [], [], []
     for fr in meta["frames"]:
         if task == "lift":
             lift.set_state(fr)
@@ -316,10 +326,11 @@ def run_task(task, export_dir, img_dir, models):
         mj_mask = np.isin(geom, list(concept_geoms))
         mj_robot = np.isin(geom, list(robot_geoms))
         # The same with MuJoCo's near clip plane moved to ours: isolates geometry from clipping.
-        _, geom_near = render(model, data, camera, opt, near_m=fr["camera"]["near_m"])
+        rgb_near, geom_near = render(model, data, camera, opt, near_m=fr["camera"]["near_m"])
         mj_mask_near = np.isin(geom_near, list(concept_geoms))
         mj_robot_near = np.isin(geom_near, list(robot_geoms))
         ours_rgb = np.array(Image.open(os.path.join(export_dir, task, fr["rgb_png"])).convert("RGB"))
+        ours_flat = np.array(Image.open(os.path.join(export_dir, task, fr["rgb_flat_png"])).convert("RGB"))
         ours_ids = np.array(Image.open(os.path.join(export_dir, task, fr["ids_png"])))
         ours_mask = np.isin(ours_ids, list(ours_concept))
         ours_robot = ours_ids == CDE_ROBOT
@@ -339,6 +350,10 @@ def run_task(task, export_dir, img_dir, models):
             iou_near=round(iou(mj_mask_near, ours_mask), 3) if counted_near else "",
             iou_near_unoccluded=(round(iou(mj_mask_near & free, ours_mask & free), 3)
                                  if counted_free else ""),
+            rgb_mae=round(mean_abs_diff(rgb_near, ours_rgb), 1),
+            rgb_mae_flat=round(mean_abs_diff(rgb_near, ours_flat), 1),
+            luma_mj=round(luma(rgb_near), 1), luma_cde=round(luma(ours_rgb), 1),
+            luma_cde_flat=round(luma(ours_flat), 1),
             robot_iou=round(iou(mj_robot, ours_robot), 3),
             robot_iou_near=round(iou(mj_robot_near, ours_robot), 3),
             mj_near_m=round(float(model.vis.map.znear * model.stat.extent), 4),
@@ -351,12 +366,16 @@ def run_task(task, export_dir, img_dir, models):
         rows.append(row)
         top.append(tint(rgb, mj_mask))
         bottom.append(tint(ours_rgb, ours_mask))
+        plain.extend([rgb_near, ours_rgb, ours_flat])
         masks.append(overlap_image(mj_mask, ours_mask))
         masks_near.append(overlap_image(mj_mask_near, ours_mask))
         labels.append(f"t={fr['step']} IoU {row['iou'] if counted else '-'}")
         print(json.dumps(row), flush=True)
     os.makedirs(img_dir, exist_ok=True)
     filmstrip([top, bottom, masks, masks_near], os.path.join(img_dir, f"mujoco_vs_cde_{task}.png"), labels=labels)
+    # Untinted: MuJoCo with our near plane, ours textured (the default), ours flat.
+    filmstrip([plain[0::3], plain[1::3], plain[2::3]], os.path.join(img_dir, f"mujoco_vs_cde_look_{task}.png"),
+              labels=[f"t={r['step']} MAE {r['rgb_mae']} / flat {r['rgb_mae_flat']}" for r in rows])
     return meta, rows
 
 
@@ -381,13 +400,18 @@ def summarise(results):
             meets_goal_near="yes" if near[1] != "" and near[1] >= IOU_GOAL else "no",
             mean_iou_near_unoccluded=free[0], min_iou_near_unoccluded=free[1],
             cam_dist_mm_max=round(max(dists), 2), axis_deg_max=round(max(axes), 3),
-            robot_iou_mean=round(float(np.mean([r["robot_iou"] for r in rows])), 3)))
+            robot_iou_mean=round(float(np.mean([r["robot_iou"] for r in rows])), 3),
+            rgb_mae_mean=round(float(np.mean([r["rgb_mae"] for r in rows])), 1),
+            rgb_mae_flat_mean=round(float(np.mean([r["rgb_mae_flat"] for r in rows])), 1),
+            luma_mj_mean=round(float(np.mean([r["luma_mj"] for r in rows])), 1),
+            luma_cde_mean=round(float(np.mean([r["luma_cde"] for r in rows])), 1),
+            luma_cde_flat_mean=round(float(np.mean([r["luma_cde_flat"] for r in rows])), 1)))
     return lines
 
 
 FRAME_COLUMNS = ["task", "frame", "step", "object_q", "mj_px", "cde_px", "iou", "mj_near_px", "iou_near",
                  "iou_near_unoccluded", "robot_iou", "robot_iou_near", "cam_dist_mm", "axis_deg",
-                 "right_deg"]
+                 "right_deg", "rgb_mae", "rgb_mae_flat", "luma_mj", "luma_cde", "luma_cde_flat"]
 
 
 def table(rows, keys):

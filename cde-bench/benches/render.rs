@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use cde_render::glam::{Mat4, Quat, Vec3};
 use cde_render::{
-    Camera, Instance, Light, Material, MeshDesc, MeshId, Renderer, RendererBuilder, Scene,
+    Camera, Instance, Lighting, Material, MeshDesc, MeshId, Renderer, RendererBuilder, Scene,
 };
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
 use rand::{Rng, SeedableRng};
@@ -476,7 +476,7 @@ fn kitchen_scene(meshes: &Meshes, seed: u64) -> Scene {
     Scene {
         instances: k.instances,
         camera,
-        light: Light::default(),
+        lighting: Lighting::default(),
     }
 }
 

@@ -7,7 +7,9 @@
 //! cargo run --release -p cde-envs --example export_solve -- --task all --out target/mujoco_check
 //! ```
 //!
-//! Layout: `{out}/{task}/frames.json`, `{out}/{task}/frame_{k:02}_rgb.png` (RGB) and
+//! Layout: `{out}/{task}/frames.json`, `{out}/{task}/frame_{k:02}_rgb.png` (RGB, the default
+//! `render_quality = "textured"`), `{out}/{task}/frame_{k:02}_rgb_flat.png` (the same scene as
+//! `"flat"` draws it) and
 //! `{out}/{task}/frame_{k:02}_ids.png` (8-bit grey, the raw object id of each pixel, see
 //! `cde_envs::object_ids`; row 0 at the top). Joint angles are in the standard Panda convention
 //! (`PrivilegedState::arm_q_rad`); the kitchen XML's joint 6 and 7 zeros differ (the script
@@ -18,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use cde_core::{Env, TaskSpec};
-use cde_envs::{EnvConfig, PrivilegedState, make_env, scripted_policy};
+use cde_envs::{EnvConfig, PrivilegedState, RenderQuality, make_env, scripted_policy};
 use cde_render::{Renderer, RendererBuilder, Scene};
 use clap::Parser;
 use serde_json::{Value, json};
@@ -44,10 +46,11 @@ struct Args {
     near_m: Option<f32>,
 }
 
-/// The privileged state and scene of one step of the solve.
+/// The privileged state and scenes of one step of the solve, in both looks.
 struct Record {
     state: PrivilegedState,
     scene: Scene,
+    flat: Scene,
 }
 
 fn vec3(v: glam::Vec3) -> Value {
@@ -81,6 +84,7 @@ fn frame_json(k: usize, step: usize, record: &Record, stem: &str) -> Value {
             "far_m": cam.far,
         },
         "rgb_png": format!("{stem}_rgb.png"),
+        "rgb_flat_png": format!("{stem}_rgb_flat.png"),
         "ids_png": format!("{stem}_ids.png"),
     })
 }
@@ -103,18 +107,22 @@ fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()
     let mut env = make_env(task, &cfg, Some(renderer.clone()))?;
     let mut policy = scripted_policy(task)?;
     env.reset(args.seed)?;
-    let scene = |env: &cde_envs::TaskEnv| env.scene().expect("the env was built with a renderer");
-    let mut records = vec![Record {
-        state: env.privileged(),
-        scene: scene(&env),
-    }];
+    let record = |env: &cde_envs::TaskEnv| {
+        let scene = |quality| {
+            env.scene_with(quality)
+                .expect("the env was built with a renderer")
+        };
+        Record {
+            state: env.privileged(),
+            scene: scene(RenderQuality::Textured),
+            flat: scene(RenderQuality::Flat),
+        }
+    };
+    let mut records = vec![record(&env)];
     let mut first_success = None;
     for t in 0..env.episode_steps() as usize {
         let step = env.step(&policy.act(&env.privileged())?)?;
-        records.push(Record {
-            state: env.privileged(),
-            scene: scene(&env),
-        });
+        records.push(record(&env));
         if step.info.success && first_success.is_none() {
             first_success = Some(t + 1);
         }
@@ -136,6 +144,11 @@ fn run(task: &str, args: &Args, renderer: &Arc<Renderer>) -> cde_core::Result<()
             .render(&records[i].scene)
             .map_err(|e| cde_core::Error::Env(Box::new(e)))?;
         frame.rgb.save_png(dir.join(format!("{stem}_rgb.png")))?;
+        renderer
+            .render(&records[i].flat)
+            .map_err(|e| cde_core::Error::Env(Box::new(e)))?
+            .rgb
+            .save_png(dir.join(format!("{stem}_rgb_flat.png")))?;
         write_ids(&dir.join(format!("{stem}_ids.png")), &frame)?;
         frames.push(frame_json(k, i, &records[i], &stem));
     }

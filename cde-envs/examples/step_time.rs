@@ -4,13 +4,14 @@
 //!
 //! ```text
 //! cargo run --release -p cde-envs --example step_time -- --episodes 2
+//! cargo run --release -p cde-envs --example step_time -- --episodes 2 --render-quality flat
 //! ```
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use cde_core::{Action, Env};
-use cde_envs::{EnvConfig, make_env, scripted_policy};
+use cde_envs::{EnvConfig, RenderQuality, make_env, scripted_policy};
 use cde_render::RendererBuilder;
 use clap::Parser;
 use rand::{Rng, SeedableRng};
@@ -28,6 +29,9 @@ struct Args {
     /// Step without rendering (physics only).
     #[arg(long)]
     no_render: bool,
+    /// `textured` (the default) or `flat`: the look to render, for comparing their cost.
+    #[arg(long, default_value = "textured")]
+    render_quality: RenderQuality,
 }
 
 /// CPU time of the whole process, all threads (`CLOCK_PROCESS_CPUTIME_ID`).
@@ -55,11 +59,12 @@ fn main() -> cde_core::Result<()> {
                 .map_err(|e| cde_core::Error::Env(Box::new(e)))?,
         ))
     };
-    let cfg = if args.no_render {
+    let mut cfg = if args.no_render {
         EnvConfig::without_render()
     } else {
         EnvConfig::default()
     };
+    cfg.camera.render_quality = args.render_quality;
     let (mut all_cpu, mut all_steps) = (Duration::ZERO, 0u64);
     for task in args.tasks.split(',') {
         let mut env = make_env(task, &cfg, renderer.clone())?;

@@ -86,6 +86,33 @@ impl WorkspaceBox {
     }
 }
 
+/// How the wrist camera's frames are shaded.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RenderQuality {
+    /// The reference scene's lights (MuJoCo's headlight and the model's lights: the kitchen's
+    /// three directional lights, robosuite's one light; the kitchen hood's spot light is left
+    /// out, see docs/mujoco_check.md)
+    /// and procedural textures standing in for its texture images (metal, marble, wood, floor
+    /// tiles, ceramic).
+    #[default]
+    Textured,
+    /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), slightly
+    /// cheaper to render.
+    Flat,
+}
+
+/// Parses the config's spelling (`"textured"`, `"flat"`), e.g. for a command-line flag.
+impl std::str::FromStr for RenderQuality {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        use serde::de::{IntoDeserializer, value::Error as DeError};
+        Self::deserialize(s.into_deserializer())
+            .map_err(|e: DeError| format!("{s:?} is not a render quality: {e}"))
+    }
+}
+
 /// The wrist camera (robosuite/PSL `eye_in_hand` [RS14 robot.xml, PSL's kitchen `chain0.xml`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -102,6 +129,8 @@ pub struct CameraConfig {
     pub far_m: f32,
     /// Camera position in the hand frame (m): 5 cm along the hand's `x`, as `eye_in_hand`.
     pub offset_in_hand_m: [f32; 3],
+    /// Lights and textures of the reference scene, or the flat look.
+    pub render_quality: RenderQuality,
 }
 
 impl Default for CameraConfig {
@@ -113,6 +142,7 @@ impl Default for CameraConfig {
             near_m: 0.01,
             far_m: 4.0,
             offset_in_hand_m: [0.05, 0.0, 0.0],
+            render_quality: RenderQuality::default(),
         }
     }
 }
@@ -404,6 +434,17 @@ impl ResolvedConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn render_quality_parses_the_config_spelling() {
+        assert_eq!("flat".parse::<RenderQuality>(), Ok(RenderQuality::Flat));
+        assert_eq!(
+            "textured".parse::<RenderQuality>(),
+            Ok(RenderQuality::Textured)
+        );
+        let err = "shiny".parse::<RenderQuality>().unwrap_err();
+        assert!(err.contains("shiny") && err.contains("textured"), "{err}");
+    }
 
     fn kitchen_defaults() -> TaskDefaults {
         TaskDefaults {

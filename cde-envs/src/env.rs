@@ -7,7 +7,7 @@ use cde_render::{Frame, Renderer, Scene};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{EnvConfig, ResolvedConfig, RewardMode, Shaping};
+use crate::config::{EnvConfig, RenderQuality, ResolvedConfig, RewardMode, Shaping};
 use crate::controller::EeController;
 use crate::error::{Error, Result};
 use crate::policy::{PrivilegedState, ScriptedPolicy};
@@ -190,13 +190,19 @@ impl TaskEnv {
 
     /// The renderer scene of the current state (wrist camera), or `None` without a renderer.
     pub fn scene(&self) -> Option<Scene> {
+        self.scene_with(self.cfg.camera.render_quality)
+    }
+
+    /// [`TaskEnv::scene`] in the look `quality`, whatever the config's: e.g. to compare the two
+    /// looks of one state. The object ids, and hence the masks, are the same in both.
+    pub fn scene_with(&self, quality: RenderQuality) -> Option<Scene> {
         let ctx = self.render.as_ref()?;
         let camera = wrist_camera(
             &self.episode.tw.world,
             &self.episode.tw.franka,
             &self.cfg.camera,
         );
-        Some(scene(&self.episode.tw.world, &ctx.meshes, camera))
+        Some(scene(&self.episode.tw.world, &ctx.meshes, camera, quality))
     }
 
     pub(crate) fn render_context(&self) -> Option<&RenderContext> {

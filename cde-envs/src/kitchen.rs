@@ -17,7 +17,11 @@ use glam::{DAffine3, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
 use crate::franka::{Joint1, JointKind, articulate};
-use crate::world::{Geometry, Paint, Part, World, groups, object_ids};
+use cde_render::{Lighting, Texture};
+
+use crate::world::{
+    Geometry, Paint, Part, World, groups, mujoco_directional, mujoco_lighting, object_ids,
+};
 
 /// Robot base (link 0) in the world [GR-xml]: on a pedestal, turned +90 degrees about `z`.
 pub const ROBOT_BASE_M: [f64; 3] = [0.0, 0.0, 1.8];
@@ -196,7 +200,7 @@ pub const LIGHT_BLOCK_M: ([f32; 3], [f32; 3]) = ([-0.4124, 0.738, 2.1689], [0.38
 /// reflectance 1): the stove body and rims, the knobs, the light switch.
 const OVEN_BLACK: Paint = Paint::matte(0.15, 0.15, 0.15);
 const OVEN_BLOCK: Paint = Paint::matte(0.1, 0.1, 0.1);
-const OVEN_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+const OVEN_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512).with_texture(Texture::Metal);
 
 // ---- Kettle [GR-xml body `kettle`, kettle_chain.xml, kettle_asset.xml; GR-kitchen init_qpos] ----
 /// Kettle reset position (world, m): the free joint's `init_qpos[23..26]` of `kitchen_env.py`
@@ -229,7 +233,7 @@ const KETTLE_FRICTION: f32 = 1.0;
 /// Material `kettle_white` (rgba .9 .9 .9, reflectance 1) and `kettle_wood` (rgba 1 with texture
 /// wood1.png, whose mean colour is (0.68, 0.47, 0.32)).
 const KETTLE_WHITE: Paint = Paint::glossy(0.9, 0.9, 0.9);
-const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32);
+const KETTLE_WOOD: Paint = Paint::glossy(0.68, 0.47, 0.32).with_texture(Texture::Wood);
 
 // ---- Counters, sink and faucet [GR-xml counters_chain.xml, counters_asset.xml] ----
 // World coordinates: body `counters` sits at `desk` (-0.1, 0.75, 0).
@@ -282,8 +286,8 @@ const FAUCET: [(FaucetPart, [f32; 3], Axis, f32, f32); 8] = [
 /// marble1.png, mean colour (0.812, 0.815, 0.813), reflectance .2) and `counter_metal` (rgba 1
 /// with texture metal1.png, reflectance .5).
 const COUNTER_BLUE: Paint = Paint::glossy(0.46, 0.5, 0.6);
-const COUNTER_MARBLE: Paint = Paint::matte(0.812, 0.815, 0.813);
-const COUNTER_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+const COUNTER_MARBLE: Paint = Paint::matte(0.812, 0.815, 0.813).with_texture(Texture::Marble);
+const COUNTER_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512).with_texture(Texture::Metal);
 
 #[derive(Clone, Copy)]
 enum FaucetPart {
@@ -329,8 +333,9 @@ const WALL_WHITE: Paint = Paint::matte(1.0, 1.0, 1.0);
 const WALL_Y_M: f32 = 1.33;
 
 /// The floor: material `MatPlane` (texture white_marble_tile2.png, mean colour (0.659, 0.662,
-/// 0.661)) [GR-xml basic_scene.xml].
-const FLOOR: Paint = Paint::matte(0.659, 0.662, 0.661);
+/// 0.661), 2 x 2 tiles per image, `texrepeat 4` per metre: 12.5 cm tiles) [GR-xml basic_scene.xml].
+const FLOOR: Paint =
+    Paint::matte(0.659, 0.662, 0.661).with_texture(Texture::Tiles { size_m: 0.125 });
 /// The robot's pedestal (no material in the XML: MuJoCo's default grey).
 const STEEL: Paint = Paint::glossy(0.62, 0.63, 0.65);
 /// The knobs' red marker (geom rgba 1 0 0).
@@ -339,12 +344,12 @@ const KNOB_MARKER_PAINT: Paint = Paint::glossy(0.80, 0.05, 0.05);
 /// `micro_window` is a see-through .4 grey over the dark inside) and its handle (`micro_metal`,
 /// texture metal1.png) [GR-xml microwave_asset.xml].
 const MICRO_BLACK: Paint = Paint::glossy(0.2, 0.2, 0.2);
-const MICRO_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+const MICRO_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512).with_texture(Texture::Metal);
 /// The slide and hinge cabinets (`M_slide_blue`, `M_hinge_blue`, rgba .46 .5 .6, reflectance .7)
 /// and their handles (`M_slide_metal`, `M_hinge_metal`, texture metal1.png)
 /// [GR-xml slidecabinet_asset.xml, hingecabinet_asset.xml].
 const CABINET_BLUE: Paint = Paint::glossy(0.46, 0.5, 0.6);
-const CABINET_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512);
+const CABINET_METAL: Paint = Paint::glossy(0.523, 0.516, 0.512).with_texture(Texture::Metal);
 
 /// The articulated parts of a built kitchen.
 #[derive(Clone, Debug)]
@@ -401,8 +406,28 @@ fn rod(a: Vec3, b: Vec3, radius: f32, paint: Paint, object_id: u16) -> Part {
     Part::scene(geometry, position, paint, object_id).rotated(rotation)
 }
 
-/// Builds the fixed furniture and the articulated parts into `world`.
+/// The kitchen's lights as MuJoCo draws FrankaKitchen-v1 (read from the compiled model, MuJoCo
+/// 3.3.7): the headlight and three directional lights, diffuse and specular 0.3, shining along
+/// (1, 1, -1), (-1, 1, -1) and (0, -1, -1) [GR-xml basic_scene.xml].
+///
+/// The model's fourth light, the hood's spot `ovenlight` (at (-0.1, 0.95, 2.25), inside the hood
+/// [GR-xml oven_chain.xml]), is left out: MuJoCo casts shadows from it, and the hood and the light
+/// block around it shadow everything the wrist camera sees. Measured on a microwave frame: that
+/// light alone renders the frame all black with shadows on, and up to level 202 on the stove with
+/// shadows off; cde-render draws no shadows, so with it the stove top would glow. The directional
+/// lights' shadows are left out too.
+pub fn kitchen_lighting() -> Lighting {
+    mujoco_lighting([
+        mujoco_directional(Vec3::new(1.0, 1.0, -1.0), 0.3, 0.3),
+        mujoco_directional(Vec3::new(-1.0, 1.0, -1.0), 0.3, 0.3),
+        mujoco_directional(Vec3::new(0.0, -1.0, -1.0), 0.3, 0.3),
+    ])
+}
+
+/// Builds the fixed furniture and the articulated parts into `world`, lit by
+/// [`kitchen_lighting`].
 pub fn build_kitchen(world: &mut World) -> Kitchen {
+    world.lighting = kitchen_lighting();
     // ---- Fixed geometry ----
     let room = fixed_at(world, Vec3::ZERO, Quat::IDENTITY);
     let furniture = object_ids::FURNITURE;

@@ -105,7 +105,9 @@ mod tasks;
 mod vec_env;
 mod world;
 
-pub use config::{ArmConfig, Burner, CameraConfig, EnvConfig, RewardMode, Shaping, WorkspaceBox};
+pub use config::{
+    ArmConfig, Burner, CameraConfig, EnvConfig, RenderQuality, RewardMode, Shaping, WorkspaceBox,
+};
 pub use env::{TaskEnv, make_env, scripted_policy};
 pub use error::{Error, Result};
 pub use kinematics::{ForwardKinematics, IkParams, IkSolution, PandaKinematics};

@@ -3,10 +3,12 @@
 
 use std::sync::Arc;
 
-use cde_render::{Camera, Instance, Light, Material, MeshDesc, MeshId, Renderer, Scene};
+use cde_render::{
+    Camera, Instance, Lighting, Material, MeshDesc, MeshId, Renderer, Scene, Texture,
+};
 use glam::{Affine3A, Mat3A, Mat4, Vec3};
 
-use crate::config::CameraConfig;
+use crate::config::{CameraConfig, RenderQuality};
 use crate::error::Result;
 use crate::franka::Franka;
 use crate::kinematics::link7_from_hand;
@@ -111,8 +113,15 @@ pub(crate) fn wrist_camera(world: &World, franka: &Franka, cfg: &CameraConfig) -
     }
 }
 
-/// One frame's scene of a world.
-pub(crate) fn scene(world: &World, meshes: &MeshTable, camera: Camera) -> Scene {
+/// One frame's scene of a world: with `Textured`, the world's lights and its paints' textures;
+/// with `Flat`, the default light and flat colours.
+pub(crate) fn scene(
+    world: &World,
+    meshes: &MeshTable,
+    camera: Camera,
+    quality: RenderQuality,
+) -> Scene {
+    let textured = quality == RenderQuality::Textured;
     let mut instances = Vec::with_capacity(world.visuals.len());
     for visual in &world.visuals {
         let body = pose_to_affine(&world.body_pose(visual.body));
@@ -122,6 +131,11 @@ pub(crate) fn scene(world: &World, meshes: &MeshTable, camera: Camera) -> Scene 
         let material = Material {
             color: visual.paint.color,
             specular: visual.paint.specular,
+            texture: if textured {
+                visual.paint.texture
+            } else {
+                Texture::None
+            },
         };
         instances.push(Instance::new(
             mesh,
@@ -133,7 +147,11 @@ pub(crate) fn scene(world: &World, meshes: &MeshTable, camera: Camera) -> Scene 
     Scene {
         instances,
         camera,
-        light: Light::default(),
+        lighting: if textured {
+            world.lighting.clone()
+        } else {
+            Lighting::default()
+        },
     }
 }
 

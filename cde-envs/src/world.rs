@@ -3,6 +3,7 @@
 //! A task builds one template `World` and every reset clones it, so an episode always starts from
 //! bit-identical physics state (the determinism the tests check) and no convex hull is rebuilt.
 
+use cde_render::{Light, LightKind, Lighting, Texture};
 use glam::{Affine3A, Quat, Vec3};
 use rapier3d::prelude::*;
 
@@ -78,13 +79,16 @@ impl Geometry {
     }
 }
 
-/// Surface colour of a visual (linear RGB) and its specular strength.
+/// Surface colour of a visual (linear RGB), its specular strength and its texture (drawn only
+/// with `render_quality = "textured"`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Paint {
-    /// Linear RGB in 0..1.
+    /// Linear RGB in 0..1; with a texture, the texture image's mean colour.
     pub color: [f32; 3],
     /// Specular strength in 0..1.
     pub specular: f32,
+    /// The procedural pattern standing in for the reference's texture image.
+    pub texture: Texture,
 }
 
 impl Paint {
@@ -93,6 +97,7 @@ impl Paint {
         Paint {
             color: [r, g, b],
             specular: 0.05,
+            texture: Texture::None,
         }
     }
 
@@ -101,7 +106,41 @@ impl Paint {
         Paint {
             color: [r, g, b],
             specular: 0.5,
+            texture: Texture::None,
         }
+    }
+
+    /// The same paint with a texture.
+    pub const fn with_texture(self, texture: Texture) -> Self {
+        Paint {
+            color: self.color,
+            specular: self.specular,
+            texture,
+        }
+    }
+}
+
+/// MuJoCo's lighting for a model with `lights`: its default headlight (`visual/headlight`: ambient
+/// 0.1, diffuse 0.4, specular 0.5, shining along the camera's view; neither the kitchen nor
+/// robosuite changes it) plus the model's lights, whose own ambient is 0 in both.
+pub(crate) fn mujoco_lighting(lights: impl IntoIterator<Item = Light>) -> Lighting {
+    let headlight = Light {
+        kind: LightKind::Headlight,
+        diffuse: [0.4; 3],
+        specular: [0.5; 3],
+    };
+    Lighting {
+        ambient: [0.1; 3],
+        lights: std::iter::once(headlight).chain(lights).collect(),
+    }
+}
+
+/// A MuJoCo directional light shining along `dir` (the MJCF attribute, away from the light).
+pub(crate) fn mujoco_directional(dir: Vec3, diffuse: f32, specular: f32) -> Light {
+    Light {
+        kind: LightKind::Directional { direction: -dir },
+        diffuse: [diffuse; 3],
+        specular: [specular; 3],
     }
 }
 
@@ -182,6 +221,9 @@ pub struct World {
     /// Distinct shapes; [`Visual::geometry`] indexes this list (one renderer mesh each).
     pub(crate) geometries: Vec<Geometry>,
     pub(crate) visuals: Vec<Visual>,
+    /// The reference scene's lights, used with `render_quality = "textured"` (the flat look keeps
+    /// [`Lighting::default`]).
+    pub(crate) lighting: Lighting,
 }
 
 impl Clone for World {
@@ -201,6 +243,7 @@ impl Clone for World {
             gravity: self.gravity,
             geometries: self.geometries.clone(),
             visuals: self.visuals.clone(),
+            lighting: self.lighting.clone(),
         }
     }
 }
@@ -237,6 +280,7 @@ impl World {
             gravity: Vec3::new(0.0, 0.0, -9.81),
             geometries: Vec::new(),
             visuals: Vec::new(),
+            lighting: Lighting::default(),
         }
     }
 

@@ -17,6 +17,7 @@ Steps are counted across episode ends, as kitchen_fps.py does: `reset()` is call
 
 Usage:
   python cde-py/bench/fps.py --mode single --steps 2000 --runs 3
+  python cde-py/bench/fps.py --mode single --steps 2000 --runs 3 --render-quality flat
   python cde-py/bench/fps.py --mode vector --num-envs 8 --steps 500 --runs 3
 """
 
@@ -32,13 +33,14 @@ import numpy as np
 import cde_rs
 
 
-def run_once(mode, task, steps, num_envs, seed, warmup):
+def run_once(mode, task, steps, num_envs, seed, warmup, render_quality):
     env_id = cde_rs.ENV_IDS[task]
+    camera = {"render_quality": render_quality}
     if mode == "single":
-        env = gym.make(env_id)
+        env = gym.make(env_id, camera=camera)
         env.reset(seed=seed)
     else:
-        env = gym.make_vec(env_id, num_envs=num_envs)
+        env = gym.make_vec(env_id, num_envs=num_envs, camera=camera)
         env.reset(seed=seed)
     env.action_space.seed(seed)
     for _ in range(warmup):
@@ -87,11 +89,14 @@ def main():
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--warmup", type=int, default=5, help="untimed steps before timing")
+    ap.add_argument("--render-quality", default="textured", choices=["textured", "flat"],
+                    help="the wrist camera's look (camera.render_quality)")
     a = ap.parse_args()
 
     results = []
     for i in range(a.runs):
-        r = run_once(a.mode, a.task, a.steps, a.num_envs, a.seed + i, a.warmup)
+        r = run_once(a.mode, a.task, a.steps, a.num_envs, a.seed + i, a.warmup, a.render_quality)
+        r["render_quality"] = a.render_quality
         r["loadavg_1m_after"] = round(os.getloadavg()[0], 2)
         print(json.dumps(r), flush=True)
         results.append(r)
@@ -99,6 +104,7 @@ def main():
         summary=True,
         env=cde_rs.ENV_IDS[a.task],
         mode=a.mode,
+        render_quality=a.render_quality,
         num_envs=results[0]["num_envs"],
         steps=results[0]["steps"],
         runs=a.runs,

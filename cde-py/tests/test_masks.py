@@ -28,12 +28,13 @@ def test_masks_are_the_pixels_of_the_concept_object_ids(task):
 
 
 def test_the_lift_cube_mask_covers_the_red_pixels():
-    # The cube is the only red object (paint 0.85, 0.10, 0.10): a flipped, transposed or shifted
-    # mask would miss it.
+    # The cube is the only red object (robosuite's red wood, mean colour 0.72, 0.24, 0.28; its
+    # faces away from the lights get the 0.1 ambient only): a flipped, transposed or shifted mask
+    # would miss it.
     env = make("lift")
     obs, info = frame_with_concept_in_view(env, seed=0)
     rgb = obs.astype(np.int32)
-    red = (rgb[..., 0] > 2 * rgb[..., 1]) & (rgb[..., 0] > 2 * rgb[..., 2]) & (rgb[..., 0] > 40)
+    red = (2 * rgb[..., 0] > 3 * np.maximum(rgb[..., 1], rgb[..., 2])) & (rgb[..., 0] > 10)
     mask = info["masks"][0]
     assert info["concepts"] == ["cube"]
     assert mask.sum() >= 20, f"only {mask.sum()} cube pixels in view"

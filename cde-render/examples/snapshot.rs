@@ -7,7 +7,10 @@
 use std::f32::consts::FRAC_PI_2;
 use std::path::PathBuf;
 
-use cde_render::{Camera, Instance, Light, Material, MeshDesc, Renderer, RendererBuilder, Scene};
+use cde_render::{
+    Camera, Instance, Light, LightKind, Lighting, Material, MeshDesc, Renderer, RendererBuilder,
+    Scene, Texture,
+};
 use glam::{Mat4, Quat, Vec3};
 
 // Object ids, as an env would assign them.
@@ -94,20 +97,28 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
         )
         .with_fovy_deg(60.0),
     );
-    scene.light = Light {
-        direction: Vec3::new(0.4, -0.6, 1.0),
-        ..Light::default()
+    scene.lighting = Lighting {
+        ambient: [0.25; 3],
+        lights: vec![
+            Light::directional(Vec3::new(0.4, -0.6, 1.0), [0.6; 3]),
+            Light {
+                kind: LightKind::Headlight,
+                diffuse: [0.2; 3],
+                specular: [0.3; 3],
+            },
+        ],
     };
     let wood = Material {
         color: [0.55, 0.4, 0.25],
         specular: 0.05,
+        texture: Texture::Wood,
     };
     scene.instances = vec![
         // Floor and table legs carry id 0: never masked.
         Instance::new(
             unit_cube,
             boxed(Vec3::new(0.0, 0.0, -0.01), Vec3::new(4.0, 4.0, 0.02)),
-            Material::diffuse([0.35, 0.35, 0.38]),
+            Material::diffuse([0.35, 0.35, 0.38]).with_texture(Texture::Tiles { size_m: 0.3 }),
             0,
         ),
         Instance::new(
@@ -138,6 +149,7 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
             Material {
                 color: [0.85, 0.15, 0.12],
                 specular: 0.2,
+                texture: Texture::None,
             },
             CUBE,
         ),
@@ -147,6 +159,7 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
             Material {
                 color: [0.15, 0.7, 0.2],
                 specular: 0.5,
+                texture: Texture::None,
             },
             BALL,
         ),
@@ -159,6 +172,7 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
             Material {
                 color: [0.2, 0.3, 0.85],
                 specular: 0.3,
+                texture: Texture::None,
             },
             CAPSULE,
         ),
@@ -171,6 +185,7 @@ fn table_scene(renderer: &Renderer) -> cde_render::Result<Scene> {
             Material {
                 color: [0.9, 0.8, 0.1],
                 specular: 0.6,
+                texture: Texture::Metal,
             },
             CAN,
         ),

@@ -14,7 +14,34 @@ use glam::{Mat3, Mat4, Vec3, Vec4};
 
 use crate::error::{Error, Result};
 use crate::mesh::{MeshCatalog, MeshInfo};
-use crate::scene::{Instance, Scene};
+use crate::scene::{Camera, Instance, Light, LightKind, MAX_LIGHTS, Scene};
+
+/// One light, as `LightUniform` in `scene.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct LightRaw {
+    /// xyz: unit direction towards a directional light (w = 0) or a spot's position (w = 1).
+    position: [f32; 4],
+    /// xyz: a spot's unit axis; w: the cosine of its cutoff.
+    spot_direction: [f32; 4],
+    /// rgb: diffuse colour; w: spot exponent.
+    diffuse: [f32; 4],
+    /// rgb: specular colour.
+    specular: [f32; 4],
+    /// xyz: constant, linear and quadratic attenuation.
+    attenuation: [f32; 4],
+}
+
+impl LightRaw {
+    /// A directional light of colour 0, whose terms are all finite.
+    const OFF: Self = Self {
+        position: [0.0, 0.0, 1.0, 0.0],
+        spot_direction: [0.0, 0.0, 0.0, -2.0],
+        diffuse: [0.0; 4],
+        specular: [0.0; 4],
+        attenuation: [1.0, 0.0, 0.0, 0.0],
+    };
+}
 
 /// Per-scene uniforms, as `SceneUniform` in `scene.wgsl`.
 #[repr(C)]
@@ -22,10 +49,10 @@ use crate::scene::{Instance, Scene};
 pub(crate) struct SceneUniform {
     clip_from_world: [[f32; 4]; 4],
     camera_position: [f32; 4],
-    light_direction: [f32; 4],
-    light_color_ambient: [f32; 4],
+    ambient: [f32; 4],
     vertex_bits: u32,
     _padding: [u32; 3],
+    lights: [LightRaw; MAX_LIGHTS],
 }
 
 /// Per-instance data, as `InstanceData` in `scene.wgsl` (storage-buffer layout, 144 bytes).
@@ -39,7 +66,10 @@ pub(crate) struct InstanceRaw {
     object_id: u32,
     /// Where the instance's mesh starts in the vertex buffer.
     first_vertex: u32,
-    _padding: [u32; 2],
+    /// The texture's pattern code (`Texture::code`), 0 for none.
+    texture: u32,
+    /// The pattern's parameter (a tile size).
+    texture_size: f32,
 }
 
 /// Distance (metres, after plane normalisation) by which a box must clear a frustum plane to be
@@ -90,25 +120,25 @@ impl Scratch {
                     reason,
                 });
             }
-            if let Some(reason) = scene.light.problem() {
+            if let Some(reason) = scene.lighting.problem() {
                 return Err(Error::InvalidLight {
                     scene: scene_index,
                     reason,
                 });
             }
             let clip_from_world = scene.camera.clip_from_world(aspect);
+            // The shader evaluates every slot: the unused ones hold a light of colour 0.
+            let mut lights = [LightRaw::OFF; MAX_LIGHTS];
+            for (raw, light) in lights.iter_mut().zip(&scene.lighting.lights) {
+                *raw = light_raw(light, &scene.camera);
+            }
             let uniform = SceneUniform {
                 clip_from_world: clip_from_world.to_cols_array_2d(),
                 camera_position: scene.camera.position().extend(1.0).to_array(),
-                light_direction: scene.light.direction.normalize().extend(0.0).to_array(),
-                light_color_ambient: [
-                    scene.light.color[0],
-                    scene.light.color[1],
-                    scene.light.color[2],
-                    scene.light.ambient,
-                ],
+                ambient: Vec3::from(scene.lighting.ambient).extend(0.0).to_array(),
                 vertex_bits,
                 _padding: [0; 3],
+                lights,
             };
             let start = self.uniforms.len();
             self.uniforms
@@ -202,6 +232,13 @@ fn validate<'a>(
             instance: index,
         });
     }
+    if let Some(reason) = material.texture.problem() {
+        return Err(Error::InvalidTexture {
+            scene,
+            instance: index,
+            reason,
+        });
+    }
     Ok(mesh)
 }
 
@@ -241,6 +278,7 @@ fn instance_raw(instance: &Instance, first_vertex: u32) -> InstanceRaw {
     };
     let column = |v: Vec3| v.extend(0.0).to_array();
     let material = instance.material;
+    let (texture, texture_size) = material.texture.code();
     InstanceRaw {
         world_from_local: world_from_local.to_cols_array_2d(),
         normal_from_local: [
@@ -256,7 +294,42 @@ fn instance_raw(instance: &Instance, first_vertex: u32) -> InstanceRaw {
         ],
         object_id: u32::from(instance.object_id),
         first_vertex,
-        _padding: [0; 2],
+        texture,
+        texture_size,
+    }
+}
+
+/// A light as the shader reads it; a headlight becomes a directional light along the camera's
+/// view.
+fn light_raw(light: &Light, camera: &Camera) -> LightRaw {
+    let rgb = |color: [f32; 3], w: f32| Vec3::from(color).extend(w).to_array();
+    let directional = |towards: Vec3| LightRaw {
+        position: towards.normalize().extend(0.0).to_array(),
+        spot_direction: [0.0, 0.0, 0.0, -2.0],
+        diffuse: rgb(light.diffuse, 0.0),
+        specular: rgb(light.specular, 0.0),
+        attenuation: [1.0, 0.0, 0.0, 0.0],
+    };
+    match light.kind {
+        LightKind::Directional { direction } => directional(direction),
+        // The camera looks along its -Z: the light comes from its +Z.
+        LightKind::Headlight => directional(camera.world_from_camera.transform_vector3(Vec3::Z)),
+        LightKind::Spot {
+            position,
+            direction,
+            cutoff_deg,
+            exponent,
+            attenuation,
+        } => LightRaw {
+            position: position.extend(1.0).to_array(),
+            spot_direction: direction
+                .normalize()
+                .extend(cutoff_deg.to_radians().cos())
+                .to_array(),
+            diffuse: rgb(light.diffuse, exponent),
+            specular: rgb(light.specular, 0.0),
+            attenuation: Vec3::from(attenuation).extend(0.0).to_array(),
+        },
     }
 }
 

@@ -70,6 +70,16 @@ pub enum Error {
         /// Index of the instance in the scene.
         instance: usize,
     },
+    /// A texture with a bad parameter (a tile size that is not positive).
+    #[error("scene {scene}, instance {instance}: invalid texture: {reason}")]
+    InvalidTexture {
+        /// Index of the scene in the batch.
+        scene: usize,
+        /// Index of the instance in the scene.
+        instance: usize,
+        /// What is wrong.
+        reason: String,
+    },
     /// A camera that cannot project: bad field of view, clip planes or pose.
     #[error("scene {scene}: invalid camera: {reason}")]
     InvalidCamera {
@@ -78,8 +88,9 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
-    /// A light with a zero or non-finite direction or non-finite colour.
-    #[error("scene {scene}: invalid light: {reason}")]
+    /// Lighting with too many lights, or a light with a zero or non-finite direction, a
+    /// non-finite colour or a bad spot cone.
+    #[error("scene {scene}: invalid lighting: {reason}")]
     InvalidLight {
         /// Index of the scene in the batch.
         scene: usize,

@@ -1,6 +1,6 @@
 //! cde-render: a headless wgpu rasterizer for the wrist camera, with per-pixel object ids.
 //!
-//! It owns turning a [`Scene`] (instances of primitive meshes, a pinhole [`Camera`], a [`Light`])
+//! It owns turning a [`Scene`] (instances of primitive meshes, a pinhole [`Camera`], [`Lighting`])
 //! into a [`Frame`]: an RGB [`cde_core::Image`] and, in the same pass, the object id of every
 //! pixel, from which [`Frame::mask_of`] gives ground-truth [`cde_core::Mask`]s. Many scenes render
 //! in one submission with [`Renderer::render_batch`], byte-identical to rendering them one by one.
@@ -44,5 +44,7 @@ pub use frame::Frame;
 pub use mesh::{MeshDesc, MeshId};
 pub use renderer::{Renderer, RendererBuilder};
 pub use runtime_dir::set_runtime_dir_if_unset;
-pub use scene::{Camera, Instance, Light, Material, Scene};
+pub use scene::{
+    Camera, Instance, Light, LightKind, Lighting, MAX_LIGHTS, Material, Scene, Texture,
+};
 pub use {glam, wgpu};

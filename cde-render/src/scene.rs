@@ -1,36 +1,96 @@
-//! What envs fill each step: instances of uploaded meshes, a camera and a light.
+//! What envs fill each step: instances of uploaded meshes, a camera and the lights.
 
 use glam::{Affine3A, Mat4, Vec2, Vec3, Vec4};
 
 use crate::mesh::MeshId;
 
-/// How a surface reflects light: a diffuse colour plus a small Blinn-Phong highlight in the
-/// light's colour. Lighting is evaluated at the vertices and interpolated (Gouraud shading, like
-/// the fixed-function OpenGL MuJoCo renders with).
+/// How a surface reflects light: a diffuse colour, optionally patterned by a procedural
+/// [`Texture`], plus a small Blinn-Phong highlight in the lights' specular colour. Lighting is
+/// evaluated at the vertices and interpolated (Gouraud shading, like the fixed-function OpenGL
+/// MuJoCo renders with); the texture is evaluated per pixel.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Material {
     /// Diffuse colour, each channel 0..1: the pixel value of a surface facing a light of colour
     /// 1 - ambient, before the highlight. Written to the image as is, without a gamma curve (as
-    /// MuJoCo's `rgba`), so colours can be copied from MJCF files.
+    /// MuJoCo's `rgba`), so colours can be copied from MJCF files. With a texture, the texture's
+    /// mean colour.
     pub color: [f32; 3],
     /// Weight of the specular highlight, 0 (matte) to 1 (glossy); ~0.1 for painted surfaces.
     pub specular: f32,
+    /// The pattern on the colour; [`Texture::None`] for a flat colour.
+    pub texture: Texture,
 }
 
 impl Material {
-    /// A material with the given diffuse colour and a faint highlight (`specular` 0.1).
+    /// A flat material with the given diffuse colour and a faint highlight (`specular` 0.1).
     pub fn diffuse(color: [f32; 3]) -> Material {
         Material {
             color,
             specular: 0.1,
+            texture: Texture::None,
         }
+    }
+
+    /// The same material with a texture.
+    pub fn with_texture(self, texture: Texture) -> Material {
+        Material { texture, ..self }
     }
 }
 
 impl Default for Material {
-    /// Light grey, faint highlight.
+    /// Light grey, faint highlight, no texture.
     fn default() -> Self {
         Material::diffuse([0.7, 0.7, 0.7])
+    }
+}
+
+/// A procedural pattern that scales a material's colour per pixel around 1 (so the colour stays
+/// the pattern's mean), computed in the shader from the surface point in the instance's own frame
+/// in metres: it moves with the object and is not stretched when a unit mesh is scaled to size.
+/// Modelled on the textures of MuJoCo's kitchen and robosuite's table (metal1.png, marble1.png,
+/// wood1.png, white_marble_tile2.png, ceramic.png): low-contrast noise, grain and grout lines.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Texture {
+    /// A flat colour.
+    #[default]
+    None,
+    /// Fine low-contrast mottling (+-3 %), as brushed or cast metal.
+    Metal,
+    /// Soft clouds (+-5 %) with faint darker veins, as polished marble.
+    Marble,
+    /// Growth-ring grain around an axis along the instance's local `y` (+-6 %), as wood.
+    Wood,
+    /// Near-uniform glaze with faint speckle (+-2 %), as ceramic.
+    Ceramic,
+    /// Square tiles of `size_m` in the instance's local `xy` plane, each a shade apart, with dark
+    /// grout lines between them, as a tiled floor.
+    Tiles {
+        /// Tile edge length (m), > 0.
+        size_m: f32,
+    },
+}
+
+impl Texture {
+    /// The shader's code for the pattern and its parameter.
+    pub(crate) fn code(self) -> (u32, f32) {
+        match self {
+            Texture::None => (0, 0.0),
+            Texture::Metal => (1, 0.0),
+            Texture::Marble => (2, 0.0),
+            Texture::Wood => (3, 0.0),
+            Texture::Ceramic => (4, 0.0),
+            Texture::Tiles { size_m } => (5, size_m),
+        }
+    }
+
+    /// Why this texture cannot be used, if it cannot.
+    pub(crate) fn problem(self) -> Option<String> {
+        match self {
+            Texture::Tiles { size_m } if !(size_m > 0.0 && size_m.is_finite()) => Some(format!(
+                "tile size_m is {size_m}; it must be finite and > 0"
+            )),
+            _ => None,
+        }
     }
 }
 
@@ -185,42 +245,154 @@ impl Camera {
     }
 }
 
-/// A directional light (the sun: parallel rays) plus uniform ambient light.
+/// How many lights a scene may have (MuJoCo's kitchen needs five: its three directional lights,
+/// the hood's spot light and the camera's headlight).
+pub const MAX_LIGHTS: usize = 6;
+
+/// Where a light is and how its light spreads.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Light {
-    /// Direction from the scene *towards* the light, world frame; need not be unit length.
-    pub direction: Vec3,
-    /// Colour and strength of the directional light, each channel 0..1.
-    pub color: [f32; 3],
-    /// Strength of the ambient light, 0..1: what a surface facing away from the light still gets.
-    pub ambient: f32,
+pub enum LightKind {
+    /// Parallel rays (the sun) arriving from `direction`: the direction from the scene *towards*
+    /// the light, world frame; need not be unit length.
+    Directional {
+        /// Towards the light.
+        direction: Vec3,
+    },
+    /// A directional light shining along the camera's view (MuJoCo's `headlight`): surfaces facing
+    /// the camera are the brightest.
+    Headlight,
+    /// A point light with a cone (OpenGL's and MuJoCo's spot light): intensity times
+    /// `cos(angle)^exponent` inside `cutoff_deg` of its axis, 0 outside, divided by
+    /// `attenuation[0] + attenuation[1] d + attenuation[2] d^2` at distance `d`.
+    Spot {
+        /// Where the light is (world frame, m).
+        position: Vec3,
+        /// The cone's axis, pointing away from the light; need not be unit length.
+        direction: Vec3,
+        /// Half-angle of the cone in degrees, in (0, 90].
+        cutoff_deg: f32,
+        /// Falloff towards the cone's edge; 0 for a uniform cone.
+        exponent: f32,
+        /// Constant, linear and quadratic attenuation; non-negative, not all 0.
+        attenuation: [f32; 3],
+    },
 }
 
-impl Default for Light {
-    /// Light from above and slightly in front for a z-up world (Rapier's and MuJoCo's), strong
-    /// enough that the faces of a box differ in shade: colour 0.7, ambient 0.3.
-    fn default() -> Self {
+/// One light: its kind and the colours it adds to diffuse and specular reflection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Light {
+    /// Where it is and how it spreads.
+    pub kind: LightKind,
+    /// Diffuse colour and strength, each channel 0..1 (MuJoCo's `diffuse`).
+    pub diffuse: [f32; 3],
+    /// Colour and strength of its highlights, each channel 0..1 (MuJoCo's `specular`); a
+    /// material's `specular` weight scales it.
+    pub specular: [f32; 3],
+}
+
+impl Light {
+    /// A directional light from `direction` whose diffuse and specular colours are both `color`.
+    pub fn directional(direction: Vec3, color: [f32; 3]) -> Light {
         Light {
-            direction: Vec3::new(0.3, -0.5, 1.0),
-            color: [0.7, 0.7, 0.7],
-            ambient: 0.3,
+            kind: LightKind::Directional { direction },
+            diffuse: color,
+            specular: color,
+        }
+    }
+
+    /// Why this light cannot be used, if it cannot.
+    fn problem(&self) -> Option<String> {
+        let unit = |v: Vec3| v.is_finite() && v.length_squared() >= 1e-12;
+        if !self
+            .diffuse
+            .iter()
+            .chain(&self.specular)
+            .all(|c| c.is_finite())
+        {
+            return Some("diffuse and specular colours must be finite".into());
+        }
+        match self.kind {
+            LightKind::Directional { direction } if !unit(direction) => {
+                Some(format!("direction {direction} must be finite and non-zero"))
+            }
+            LightKind::Spot {
+                position,
+                direction,
+                cutoff_deg,
+                exponent,
+                attenuation,
+            } => {
+                if !position.is_finite() || !unit(direction) {
+                    Some(format!(
+                        "spot at {position} along {direction}: the position must be finite and \
+                         the direction finite and non-zero"
+                    ))
+                } else if !(cutoff_deg > 0.0 && cutoff_deg <= 90.0) {
+                    Some(format!(
+                        "spot cutoff_deg is {cutoff_deg}; it must lie in (0, 90]"
+                    ))
+                } else if !(exponent >= 0.0 && exponent.is_finite()) {
+                    Some(format!(
+                        "spot exponent is {exponent}; it must be finite and >= 0"
+                    ))
+                } else if !attenuation.iter().all(|a| *a >= 0.0 && a.is_finite())
+                    || attenuation.iter().sum::<f32>() <= 0.0
+                {
+                    Some(format!(
+                        "spot attenuation is {attenuation:?}; it needs finite terms >= 0, not all 0"
+                    ))
+                } else {
+                    None
+                }
+            }
+            _ => None,
         }
     }
 }
 
-impl Light {
-    /// Why this light cannot be used, if it cannot.
+/// A scene's lights: uniform ambient light plus up to [`MAX_LIGHTS`] lights, each evaluated at
+/// the vertices (Gouraud shading, as MuJoCo's fixed-function OpenGL does):
+/// `colour = albedo * L + specular weight * sum specular_i f_i max(n.h_i, 0)^32` with
+/// `L = ambient + sum diffuse_i f_i max(n.l_i, 0)` and `f_i` a spot light's cone and
+/// attenuation (1 otherwise). On a textured material `L` is clamped to 1 first and the texture's
+/// pattern scales `albedo`, as OpenGL's texture modulation does in MuJoCo (measured: robosuite's
+/// ceramic table, mean colour 0.975, renders at level 249 under 1.17 of light).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Lighting {
+    /// Ambient light, each channel 0..1: what a surface facing away from every light still gets.
+    pub ambient: [f32; 3],
+    /// The lights, at most [`MAX_LIGHTS`].
+    pub lights: Vec<Light>,
+}
+
+impl Default for Lighting {
+    /// One directional light from above and slightly in front for a z-up world (Rapier's and
+    /// MuJoCo's), strong enough that the faces of a box differ in shade: colour 0.7, ambient 0.3.
+    fn default() -> Self {
+        Lighting {
+            ambient: [0.3; 3],
+            lights: vec![Light::directional(Vec3::new(0.3, -0.5, 1.0), [0.7; 3])],
+        }
+    }
+}
+
+impl Lighting {
+    /// Why this lighting cannot be used, if it cannot.
     pub(crate) fn problem(&self) -> Option<String> {
-        if !self.direction.is_finite() || self.direction.length_squared() < 1e-12 {
+        if !self.ambient.iter().all(|c| c.is_finite()) {
+            return Some("ambient must be finite".into());
+        }
+        if self.lights.len() > MAX_LIGHTS {
             return Some(format!(
-                "direction {} must be finite and non-zero",
-                self.direction
+                "{} lights; a scene may have at most {MAX_LIGHTS}",
+                self.lights.len()
             ));
         }
-        if !self.color.iter().all(|c| c.is_finite()) || !self.ambient.is_finite() {
-            return Some("color and ambient must be finite".into());
-        }
-        None
+        self.lights.iter().enumerate().find_map(|(index, light)| {
+            light
+                .problem()
+                .map(|reason| format!("light {index}: {reason}"))
+        })
     }
 }
 
@@ -231,17 +403,17 @@ pub struct Scene {
     pub instances: Vec<Instance>,
     /// The viewpoint.
     pub camera: Camera,
-    /// The lighting.
-    pub light: Light,
+    /// The lights.
+    pub lighting: Lighting,
 }
 
 impl Scene {
-    /// An empty scene seen from `camera`, with the default light.
+    /// An empty scene seen from `camera`, with the default lighting.
     pub fn new(camera: Camera) -> Scene {
         Scene {
             instances: Vec::new(),
             camera,
-            light: Light::default(),
+            lighting: Lighting::default(),
         }
     }
 }
@@ -318,11 +490,48 @@ mod tests {
                 .unwrap()
                 .contains("near")
         );
-        let light = Light {
+        let mut lighting = Lighting::default();
+        assert!(lighting.problem().is_none());
+        lighting.lights[0].kind = LightKind::Directional {
             direction: Vec3::ZERO,
-            ..Light::default()
         };
-        assert!(light.problem().unwrap().contains("direction"));
-        assert!(Light::default().problem().is_none());
+        assert!(lighting.problem().unwrap().contains("light 0: direction"));
+        let spot = |cutoff_deg: f32, attenuation: [f32; 3]| Light {
+            kind: LightKind::Spot {
+                position: Vec3::Z,
+                direction: Vec3::NEG_Z,
+                cutoff_deg,
+                exponent: 25.0,
+                attenuation,
+            },
+            diffuse: [0.7; 3],
+            specular: [0.3; 3],
+        };
+        let lights = |lights: Vec<Light>| Lighting {
+            ambient: [0.1; 3],
+            lights,
+        };
+        assert!(lights(vec![spot(75.0, [0.05; 3])]).problem().is_none());
+        assert!(
+            lights(vec![spot(120.0, [0.05; 3])])
+                .problem()
+                .unwrap()
+                .contains("cutoff_deg")
+        );
+        assert!(
+            lights(vec![spot(75.0, [0.0; 3])])
+                .problem()
+                .unwrap()
+                .contains("attenuation")
+        );
+        let too_many = lights(vec![Light::directional(Vec3::Z, [0.1; 3]); MAX_LIGHTS + 1]);
+        assert!(too_many.problem().unwrap().contains("at most"));
+        assert!(
+            Texture::Tiles { size_m: 0.0 }
+                .problem()
+                .unwrap()
+                .contains("size_m")
+        );
+        assert!(Texture::Tiles { size_m: 0.1 }.problem().is_none());
     }
 }

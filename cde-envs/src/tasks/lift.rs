@@ -15,7 +15,10 @@ use crate::config::{ResolvedConfig, TaskDefaults, WorkspaceBox};
 use crate::franka::{FINGER_MAX_M, Franka};
 use crate::policy::{CLOSED, Leg, OPEN, PrivilegedState, ScriptedPolicy, hold};
 use crate::reward::{self, ExplorationMeasures};
-use crate::world::{Geometry, Paint, Part, Visual, World, groups, object_ids};
+use crate::world::{
+    Geometry, Paint, Part, Visual, World, groups, mujoco_directional, mujoco_lighting, object_ids,
+};
+use cde_render::{Lighting, Texture};
 
 /// Table top height (m) [RS-lift table_offset].
 pub(crate) const LIFT_TABLE_TOP_Z_M: f32 = 0.80;
@@ -54,8 +57,52 @@ const SUCCESS_LIFT_M: f32 = 0.04;
 /// slower final approach in the scripted policy might allow 0.05; not tried.
 const LIFT_MAX_DISPLACEMENT_M: f32 = 0.03;
 
-const TABLE_PAINT: Paint = Paint::matte(0.62, 0.52, 0.40);
-const CUBE_PAINT: Paint = Paint::matte(0.85, 0.10, 0.10);
+/// The table top: material `table_ceramic` (texture ceramic.png, mean colour (0.975, 0.973, 0.955),
+/// specular 0.2) [RS-lift table_arena.xml].
+const TABLE_PAINT: Paint = Paint {
+    color: [0.975, 0.973, 0.955],
+    specular: 0.2,
+    texture: Texture::Ceramic,
+};
+/// The table legs: `table_legs_metal` (steel-brushed.png, mean 0.714).
+const LEG_PAINT: Paint = Paint::glossy(0.714, 0.714, 0.714).with_texture(Texture::Metal);
+/// The cube: `cube_redwood_mat` (red-wood.png, mean (0.721, 0.235, 0.279), specular 0.4)
+/// [RS14 BoxObject in Lift].
+const CUBE_PAINT: Paint = Paint {
+    color: [0.721, 0.235, 0.279],
+    specular: 0.4,
+    texture: Texture::Wood,
+};
+/// The floor: `floorplane` (light-gray-floor-tile.png, mean (0.766, 0.729, 0.695), planks a
+/// quarter of the image, `texrepeat 2` per metre: 12.5 cm).
+const FLOOR_PAINT: Paint =
+    Paint::matte(0.766, 0.729, 0.695).with_texture(Texture::Tiles { size_m: 0.125 });
+/// robosuite's arena walls, visual only: (centre, MuJoCo quaternion (w, x, y, z), half-size) of
+/// `wall_leftcorner_visual`, `wall_rightcorner_visual`, `wall_left_visual`, `wall_right_visual`
+/// and `wall_rear_visual`, material `walls_mat` (light-gray-plaster.png, mean (0.873, 0.857,
+/// 0.831)) [RS14 table_arena.xml].
+#[rustfmt::skip]
+const WALLS: [([f32; 3], [f32; 4], [f32; 3]); 5] = [
+    ([-1.25, 2.25, 1.5], [0.653_281_5, 0.653_281_5, 0.270_598_1, 0.270_598_1], [1.06, 1.5, 0.01]),
+    ([-1.25, -2.25, 1.5], [0.653_281_5, 0.653_281_5, -0.270_598_1, -0.270_598_1], [1.06, 1.5, 0.01]),
+    ([1.25, 3.0, 1.5], [0.7071, 0.7071, 0.0, 0.0], [1.75, 1.5, 0.01]),
+    ([1.25, -3.0, 1.5], [0.7071, -0.7071, 0.0, 0.0], [1.75, 1.5, 0.01]),
+    ([-2.0, 0.0, 1.5], [0.5, 0.5, 0.5, 0.5], [1.5, 1.5, 0.01]),
+];
+const WALL_PAINT: Paint = Paint {
+    color: [0.873, 0.857, 0.831],
+    specular: 0.1,
+    texture: Texture::Ceramic,
+};
+/// robosuite's one light, directional along (-0.192, -0.192, -0.962), diffuse 0.7, specular 0.3
+/// [RS14 table_arena.xml], plus MuJoCo's headlight.
+fn lift_lighting() -> Lighting {
+    mujoco_lighting([mujoco_directional(
+        Vec3::new(-0.192, -0.192, -0.962),
+        0.7,
+        0.3,
+    )])
+}
 
 pub(crate) struct Lift;
 
@@ -80,18 +127,32 @@ impl Task for Lift {
 
     fn build(&self, cfg: &ResolvedConfig) -> TaskWorld {
         let mut world = World::new(cfg.physics_dt_s(), cfg.solver_iterations);
+        world.lighting = lift_lighting();
         let room = world.add_body(RigidBodyBuilder::fixed());
         // The floor collides: a cube pushed or dropped off the table lands on it (as on
         // robosuite's arena floor) instead of falling for the rest of the episode.
+        // robosuite's floor plane reaches 3 m from the table centre.
         world.add_part(
             room,
             Part::scene(
-                Geometry::cuboid(2.0, 2.0, 0.01),
+                Geometry::cuboid(3.0, 3.0, 0.01),
                 Vec3::new(0.0, 0.0, -0.01),
-                Paint::matte(0.35, 0.33, 0.30),
+                FLOOR_PAINT,
                 object_ids::FURNITURE,
             ),
         );
+        for (centre, [w, x, y, z], [hx, hy, hz]) in WALLS {
+            world.add_visual(
+                room,
+                Affine3A::from_rotation_translation(
+                    Quat::from_xyzw(x, y, z, w).normalize(),
+                    Vec3::from(centre),
+                ),
+                &Geometry::cuboid(hx, hy, hz),
+                WALL_PAINT,
+                object_ids::FURNITURE,
+            );
+        }
         let [hx, hy, hz] = TABLE_HALF_M;
         world.add_part(
             room,
@@ -108,7 +169,7 @@ impl Task for Lift {
                 room,
                 Affine3A::from_translation(Vec3::new(x, y, 0.5 * (LIFT_TABLE_TOP_Z_M - 2.0 * hz))),
                 &leg,
-                TABLE_PAINT,
+                LEG_PAINT,
                 object_ids::FURNITURE,
             );
         }

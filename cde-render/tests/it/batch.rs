@@ -1,6 +1,6 @@
 //! A batch renders exactly what single renders do, byte for byte, and the renderer can be shared.
 
-use cde_render::{Camera, Instance, Light, Material, Scene};
+use cde_render::{Camera, Instance, Light, LightKind, Lighting, Material, Scene, Texture};
 use glam::{Mat4, Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -8,7 +8,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::{Fixture, fixture, supersampled_fixture};
 
 /// A random clutter of 8..24 objects (all mesh kinds, rotated, non-uniformly scaled, some
-/// mirrored, overlapping), seen by a random camera from 1.5..4 m, under a random light.
+/// mirrored, overlapping, a third of them textured), seen by a random camera from 1.5..4 m, under
+/// random lights (directional, a headlight, a spot).
 fn random_scene(fixture: &Fixture, rng: &mut ChaCha8Rng) -> Scene {
     let meshes = fixture.meshes();
     let count = rng.random_range(8..24);
@@ -39,6 +40,16 @@ fn random_scene(fixture: &Fixture, rng: &mut ChaCha8Rng) -> Scene {
                 material: Material {
                     color: [rng.random(), rng.random(), rng.random()],
                     specular: rng.random_range(0.0..0.8),
+                    texture: match rng.random_range(0..9) {
+                        0 => Texture::Metal,
+                        1 => Texture::Marble,
+                        2 => Texture::Wood,
+                        3 => Texture::Ceramic,
+                        4 => Texture::Tiles {
+                            size_m: rng.random_range(0.05..0.3),
+                        },
+                        _ => Texture::None,
+                    },
                 },
                 object_id: index as u16 + 1,
             }
@@ -57,19 +68,41 @@ fn random_scene(fixture: &Fixture, rng: &mut ChaCha8Rng) -> Scene {
         Vec3::Z
     };
     let camera = Camera::look_at(eye, Vec3::ZERO, up).with_fovy_deg(rng.random_range(35.0..80.0));
-    let light = Light {
-        direction: Vec3::new(
+    let mut lights = vec![Light::directional(
+        Vec3::new(
             rng.random_range(-1.0..1.0),
             rng.random_range(-1.0..1.0),
             rng.random_range(0.2..1.0),
         ),
-        color: [rng.random_range(0.4..0.8); 3],
-        ambient: rng.random_range(0.1..0.4),
-    };
+        [rng.random_range(0.4..0.8); 3],
+    )];
+    if rng.random_bool(0.5) {
+        lights.push(Light {
+            kind: LightKind::Headlight,
+            diffuse: [0.3; 3],
+            specular: [0.4; 3],
+        });
+    }
+    if rng.random_bool(0.5) {
+        lights.push(Light {
+            kind: LightKind::Spot {
+                position: eye * 0.8 + Vec3::new(0.3, -0.2, 0.5),
+                direction: -eye,
+                cutoff_deg: rng.random_range(20.0..90.0),
+                exponent: rng.random_range(0.0..30.0),
+                attenuation: [0.5, 0.1, 0.05],
+            },
+            diffuse: [0.6, 0.55, 0.5],
+            specular: [0.3; 3],
+        });
+    }
     Scene {
         instances,
         camera,
-        light,
+        lighting: Lighting {
+            ambient: [rng.random_range(0.1..0.4); 3],
+            lights,
+        },
     }
 }
 

@@ -5,8 +5,10 @@ mod batch;
 mod camera;
 mod errors;
 mod ids;
+mod lighting;
 mod projection;
 mod shading;
+mod texture;
 
 use std::sync::OnceLock;
 

@@ -3,7 +3,7 @@
 
 use glam::{Mat4, Quat, Vec3};
 
-use cde_render::{Camera, Instance, Light, Material};
+use cde_render::{Camera, Instance, Light, Lighting, Material, Texture};
 
 use crate::{SIZE, fixture, instance, scene, supersampled_fixture};
 
@@ -25,10 +25,9 @@ fn faces_turned_to_the_light_are_brighter_and_colours_stay_distinct() {
             1,
         )],
     );
-    lit.light = Light {
-        direction: Vec3::new(0.0, 0.0, 1.0),
-        color: [0.7; 3],
-        ambient: 0.3,
+    lit.lighting = Lighting {
+        ambient: [0.3; 3],
+        lights: vec![Light::directional(Vec3::new(0.0, 0.0, 1.0), [0.7; 3])],
     };
     let frame = fixture.renderer.render(&lit).unwrap();
     let project = |p: Vec3| camera.project(p, SIZE, SIZE).unwrap();
@@ -67,6 +66,7 @@ fn supersampling_smooths_edges_but_keeps_objects_in_place() {
             Material {
                 color: [0.9, 0.9, 0.9],
                 specular: 0.0,
+                texture: Texture::None,
             },
             3,
         );
