@@ -97,8 +97,8 @@ pub enum RenderQuality {
     /// tiles, ceramic).
     #[default]
     Textured,
-    /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), slightly
-    /// cheaper to render.
+    /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), for
+    /// comparing with earlier runs. It costs about the same to render (the shader is the same).
     Flat,
 }
 

@@ -14,7 +14,7 @@ use glam::{Mat3, Mat4, Vec3, Vec4};
 
 use crate::error::{Error, Result};
 use crate::mesh::{MeshCatalog, MeshInfo};
-use crate::scene::{Camera, Instance, Light, LightKind, MAX_LIGHTS, Scene};
+use crate::scene::{Camera, Instance, Light, LightKind, MAX_LIGHTS, Scene, Texture};
 
 /// One light, as `LightUniform` in `scene.wgsl`.
 #[repr(C)]
@@ -76,18 +76,56 @@ pub(crate) struct InstanceRaw {
 /// culled: covers the difference between this CPU test and the GPU's clipping arithmetic.
 const CULL_MARGIN: f32 = 1e-4;
 
+/// Which pipeline draws an instance: the face to cull (mirrored transforms flip the winding) and
+/// whether the fragment stage computes a texture. The untextured fragment stage is a separate
+/// entry point because lavapipe shades both sides of a branch, so a texture branch would cost
+/// every pixel of an untextured surface as much as a textured one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum DrawKind {
+    Flat,
+    Textured,
+    MirroredFlat,
+    MirroredTextured,
+}
+
+impl DrawKind {
+    pub(crate) const COUNT: usize = 4;
+    pub(crate) const ALL: [DrawKind; Self::COUNT] = [
+        DrawKind::Flat,
+        DrawKind::Textured,
+        DrawKind::MirroredFlat,
+        DrawKind::MirroredTextured,
+    ];
+
+    fn of(mirrored: bool, textured: bool) -> Self {
+        match (mirrored, textured) {
+            (false, false) => DrawKind::Flat,
+            (false, true) => DrawKind::Textured,
+            (true, false) => DrawKind::MirroredFlat,
+            (true, true) => DrawKind::MirroredTextured,
+        }
+    }
+
+    pub(crate) fn mirrored(self) -> bool {
+        matches!(self, DrawKind::MirroredFlat | DrawKind::MirroredTextured)
+    }
+
+    pub(crate) fn textured(self) -> bool {
+        matches!(self, DrawKind::Textured | DrawKind::MirroredTextured)
+    }
+}
+
 /// CPU-side buffers rebuilt each batch; kept between calls so a steady state allocates nothing.
 #[derive(Default)]
 pub(crate) struct Scratch {
     pub(crate) uniforms: Vec<u8>,
     pub(crate) instances: Vec<InstanceRaw>,
     pub(crate) indices: Vec<u32>,
-    /// For each scene, its two draws as ranges of `indices`: right-handed instances (back faces
-    /// culled), then mirrored ones (front faces culled).
-    pub(crate) draws: Vec<[Range<u32>; 2]>,
-    /// One scene's visible instances as (mirrored, depth of the bounding box centre along the
+    /// For each scene, its draws as ranges of `indices`, one per [`DrawKind`] in that order.
+    pub(crate) draws: Vec<[Range<u32>; DrawKind::COUNT]>,
+    /// One scene's visible instances as (draw kind, depth of the bounding box centre along the
     /// view direction, index in the scene), sorted into drawing order.
-    order: Vec<(bool, f32, u32)>,
+    order: Vec<(DrawKind, f32, u32)>,
     /// Bytes between consecutive scenes' uniforms (the device's dynamic-offset alignment).
     uniform_stride: usize,
 }
@@ -156,11 +194,12 @@ impl Scratch {
                 let mesh = validate(instance, catalog, scene_index, instance_index)?;
                 if !is_outside(&planes, instance.world_from_local, mesh) {
                     let mirrored = Mat3::from_mat4(instance.world_from_local).determinant() < 0.0;
+                    let kind = DrawKind::of(mirrored, instance.material.texture != Texture::None);
                     let center = instance
                         .world_from_local
                         .transform_point3(mesh.bounds_center);
                     self.order
-                        .push((mirrored, (center - eye).dot(forward), instance_index as u32));
+                        .push((kind, (center - eye).dot(forward), instance_index as u32));
                 }
             }
             // Near to far, so that the depth test rejects hidden fragments before they are shaded
@@ -169,10 +208,9 @@ impl Scratch {
                 a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2))
             });
 
-            // Right-handed instances come first in `order`, mirrored ones after them.
-            let scene_start = self.indices.len() as u32;
-            let mut first_mirrored = None;
-            for &(mirrored, _, instance_index) in &self.order {
+            // `order` holds the draws' instances one after the other.
+            let mut draws: [Range<u32>; DrawKind::COUNT] = Default::default();
+            for &(kind, _, instance_index) in &self.order {
                 let instance = &scene.instances[instance_index as usize];
                 let mesh = &catalog.meshes[instance.mesh.index() as usize];
                 let slot = self.instances.len() as u64;
@@ -183,20 +221,20 @@ impl Scratch {
                         limit: limit as usize,
                     });
                 }
-                if mirrored && first_mirrored.is_none() {
-                    first_mirrored = Some(self.indices.len() as u32);
-                }
                 self.instances
                     .push(instance_raw(instance, mesh.first_vertex));
                 let base = (slot as u32) << vertex_bits;
                 let local =
                     &catalog.indices[mesh.first_index as usize..][..mesh.index_count as usize];
+                let start = self.indices.len() as u32;
                 self.indices
                     .extend(local.iter().map(|&vertex| base | vertex));
+                let draw = &mut draws[kind as usize];
+                if Range::is_empty(draw) {
+                    *draw = start..start;
+                }
+                draw.end = self.indices.len() as u32;
             }
-            let scene_end = self.indices.len() as u32;
-            let boundary = first_mirrored.unwrap_or(scene_end);
-            let draws = [scene_start..boundary, boundary..scene_end];
             self.draws.push(draws);
         }
         Ok(())
@@ -390,12 +428,24 @@ mod tests {
         let (cube, ball) = (catalog.meshes[0], catalog.meshes[1]);
         let per_scene = 2 * ball.index_count + 2 * cube.index_count;
         let right_handed = 2 * ball.index_count + cube.index_count;
-        assert_eq!(scratch.draws[0], [0..right_handed, right_handed..per_scene]);
+        // Untextured: the right-handed draw, then the mirrored one; the textured draws are empty.
+        let none = 0..0;
+        assert_eq!(
+            scratch.draws[0],
+            [
+                0..right_handed,
+                none.clone(),
+                right_handed..per_scene,
+                none.clone()
+            ]
+        );
         assert_eq!(
             scratch.draws[1],
             [
                 per_scene..per_scene + right_handed,
-                per_scene + right_handed..2 * per_scene
+                none.clone(),
+                per_scene + right_handed..2 * per_scene,
+                none
             ]
         );
         assert_eq!(scratch.instances.len(), 8);
@@ -416,6 +466,31 @@ mod tests {
             catalog.indices[cube.first_index as usize]
         );
         assert_eq!(*scratch.indices.last().unwrap() >> bits, 7);
+    }
+
+    #[test]
+    fn textured_instances_are_drawn_by_the_textured_pipelines() {
+        let catalog = catalog();
+        let at = |x: f32| Mat4::from_translation(Vec3::new(x, 0.0, 0.0));
+        let mirror = Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0));
+        let textured = |mut instance: Instance| {
+            instance.material.texture = Texture::Wood;
+            instance
+        };
+        let scene = scene_with(vec![
+            textured(instance(1, at(0.0))),
+            instance(0, at(1.0)),
+            textured(instance(0, mirror)),
+        ]);
+        let mut scratch = Scratch::new(256);
+        scratch.prepare(&[scene], &catalog, 1.0).unwrap();
+        let (cube, ball) = (catalog.meshes[0], catalog.meshes[1]);
+        let (c, b) = (cube.index_count, ball.index_count);
+        // Flat, textured, mirrored flat, mirrored textured; together every index once.
+        assert_eq!(scratch.draws[0], [0..c, c..c + b, 0..0, c + b..2 * c + b]);
+        assert_eq!(scratch.indices.len() as u32, 2 * c + b);
+        let textures: Vec<u32> = scratch.instances.iter().map(|i| i.texture).collect();
+        assert_eq!(textures, [0, Texture::Wood.code().0, Texture::Wood.code().0]);
     }
 
     #[test]

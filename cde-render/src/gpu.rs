@@ -2,7 +2,7 @@
 
 use std::num::NonZeroU64;
 
-use crate::batch::SceneUniform;
+use crate::batch::{DrawKind, SceneUniform};
 
 const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const ID_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
@@ -76,9 +76,9 @@ pub(crate) struct Downsample {
 
 /// Device objects created once: pipelines, targets, uniform and readback buffers.
 pub(crate) struct Gpu {
-    pub(crate) pipeline: wgpu::RenderPipeline,
-    /// The same pipeline culling the other face, for instances whose transform mirrors.
-    pub(crate) mirrored_pipeline: wgpu::RenderPipeline,
+    /// The scene pipelines, one per [`DrawKind`] in its order: back or front faces culled (the
+    /// latter for instances whose transform mirrors), with or without the texture.
+    pub(crate) pipelines: [wgpu::RenderPipeline; DrawKind::COUNT],
     pub(crate) scene_uniforms: wgpu::Buffer,
     pub(crate) scene_layout: wgpu::BindGroupLayout,
     pub(crate) uniform_stride: u32,
@@ -143,8 +143,7 @@ impl Gpu {
             bind_group_layouts: &[Some(&scene_layout)],
             immediate_size: 0,
         });
-        let pipeline = scene_pipeline(device, &layout, &shader, wgpu::Face::Back);
-        let mirrored_pipeline = scene_pipeline(device, &layout, &shader, wgpu::Face::Front);
+        let pipelines = DrawKind::ALL.map(|kind| scene_pipeline(device, &layout, &shader, kind));
 
         let (layers, factor) = (max_batch, supersample);
         let attachment = wgpu::TextureUsages::RENDER_ATTACHMENT;
@@ -208,8 +207,7 @@ impl Gpu {
             mapped_at_creation: false,
         });
         Gpu {
-            pipeline,
-            mirrored_pipeline,
+            pipelines,
             scene_uniforms,
             scene_layout,
             uniform_stride,
@@ -282,8 +280,13 @@ fn scene_pipeline(
     device: &wgpu::Device,
     layout: &wgpu::PipelineLayout,
     shader: &wgpu::ShaderModule,
-    cull: wgpu::Face,
+    kind: DrawKind,
 ) -> wgpu::RenderPipeline {
+    let cull = if kind.mirrored() {
+        wgpu::Face::Front
+    } else {
+        wgpu::Face::Back
+    };
     device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("cde-render scene"),
         layout: Some(layout),
@@ -310,7 +313,11 @@ fn scene_pipeline(
         multisample: Default::default(),
         fragment: Some(wgpu::FragmentState {
             module: shader,
-            entry_point: Some("fs_main"),
+            entry_point: Some(if kind.textured() {
+                "fs_textured"
+            } else {
+                "fs_flat"
+            }),
             compilation_options: Default::default(),
             targets: &[
                 Some(wgpu::ColorTargetState {

@@ -6,7 +6,7 @@
 //! Every scene is rasterized with identical coordinates whatever its place in the batch, which is
 //! what makes a batch byte-identical to single renders. (A tall atlas with one viewport per scene
 //! is not: the viewport offset is added in f32 before snapping to the sub-pixel grid, so rounding
-//! depends on the offset.) Within a pass a scene is one or two draws (see `batch`).
+//! depends on the offset.) Within a pass a scene is up to four draws (see `batch::DrawKind`).
 
 use std::sync::{Arc, Mutex, mpsc};
 
@@ -489,7 +489,7 @@ impl Renderer {
             }
             pass.set_bind_group(0, &state.bind_group, &[layer * gpu.uniform_stride]);
             pass.set_index_buffer(state.indices.buffer.slice(..), wgpu::IndexFormat::Uint32);
-            for (draw, pipeline) in draws.iter().zip([&gpu.pipeline, &gpu.mirrored_pipeline]) {
+            for (draw, pipeline) in draws.iter().zip(&gpu.pipelines) {
                 if !draw.is_empty() {
                     pass.set_pipeline(pipeline);
                     pass.draw_indexed(draw.clone(), 0, 0..1);

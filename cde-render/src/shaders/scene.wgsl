@@ -220,18 +220,25 @@ struct FragmentOut {
     @location(1) object_id: u32,
 };
 
+// Untextured instances: the interpolated colour. A separate entry point (and pipeline), because
+// lavapipe runs both sides of a branch whenever it cannot prove the branch uniform, so a texture
+// branch here would shade every untextured pixel at a textured pixel's cost.
 @fragment
-fn fs_main(in: VertexOut) -> FragmentOut {
+fn fs_flat(in: VertexOut) -> FragmentOut {
     var out: FragmentOut;
-    var color = in.color;
-    // The pixel's footprint on the surface, per axis of the instance frame (m); derivatives need
-    // uniform control flow, so this comes before the branch.
+    out.color = vec4<f32>(in.color, 1.0);
+    out.object_id = in.object_id;
+    return out;
+}
+
+// Textured instances: the texture scales the diffuse part, then the highlight is added.
+@fragment
+fn fs_textured(in: VertexOut) -> FragmentOut {
+    // The pixel's footprint on the surface, per axis of the instance frame (m).
     let footprint = fwidth(in.texture_position);
-    if (in.texture != 0u) {
-        let factor = pattern(in.texture, in.texture_position, in.texture_size, footprint);
-        color = clamp(color * factor + in.specular, vec3<f32>(0.0), vec3<f32>(1.0));
-    }
-    out.color = vec4<f32>(color, 1.0);
+    let factor = pattern(in.texture, in.texture_position, in.texture_size, footprint);
+    var out: FragmentOut;
+    out.color = vec4<f32>(clamp(in.color * factor + in.specular, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
     out.object_id = in.object_id;
     return out;
 }

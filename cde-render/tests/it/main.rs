@@ -7,6 +7,7 @@ mod errors;
 mod ids;
 mod lighting;
 mod projection;
+mod shader_flow;
 mod shading;
 mod texture;
 
