@@ -1,7 +1,7 @@
 //! Laying out a batch on the CPU: per-scene uniforms, per-instance data and index lists.
 //!
-//! The vertex shader pulls its vertices itself, so a whole scene is one indexed draw (two when
-//! some instances mirror): each index is `slot << vertex_bits | vertex`, naming an instance slot
+//! The vertex shader pulls its vertices itself, so a whole scene is one indexed draw per
+//! [`DrawKind`] it uses (mirrored or not, textured or not; at most four): each index is `slot << vertex_bits | vertex`, naming an instance slot
 //! and a vertex of that instance's mesh. A software rasterizer pays several microseconds per draw
 //! or instance however small; this way it pays them once per scene. Instances entirely outside
 //! the view frustum are left out (they could not cover a pixel). The layout of a scene depends on

@@ -1,7 +1,8 @@
 // One pass, two targets: shaded colour (location 0) and the object id (location 1).
 //
 // Vertex pulling: there are no vertex buffers. Each index names an instance slot (high bits) and
-// a vertex of that instance's mesh (low `vertex_bits` bits), so one draw covers a whole scene.
+// a vertex of that instance's mesh (low `vertex_bits` bits), so one draw covers all of a scene's
+// instances of one kind (`batch::DrawKind`: culled face, textured or not).
 // Per scene: a uniform block at a dynamic offset.
 
 // One light. Directional lights (position.w = 0) have no cone or attenuation.
