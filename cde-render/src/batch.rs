@@ -1,7 +1,7 @@
 //! Laying out a batch on the CPU: per-scene uniforms, per-instance data and index lists.
 //!
 //! The vertex shader pulls its vertices itself, so a whole scene is one indexed draw per
-//! [`DrawKind`] it uses (mirrored or not, textured or not; at most four): each index is `slot << vertex_bits | vertex`, naming an instance slot
+//! [`DrawKind`] it uses (mirrored or not, and the texture's pattern): each index is `slot << vertex_bits | vertex`, naming an instance slot
 //! and a vertex of that instance's mesh. A software rasterizer pays several microseconds per draw
 //! or instance however small; this way it pays them once per scene. Instances entirely outside
 //! the view frustum are left out (they could not cover a pixel). The layout of a scene depends on
@@ -77,41 +77,31 @@ pub(crate) struct InstanceRaw {
 const CULL_MARGIN: f32 = 1e-4;
 
 /// Which pipeline draws an instance: the face to cull (mirrored transforms flip the winding) and
-/// whether the fragment stage computes a texture. The untextured fragment stage is a separate
-/// entry point because lavapipe shades both sides of a branch, so a texture branch would cost
-/// every pixel of an untextured surface as much as a textured one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub(crate) enum DrawKind {
-    Flat,
-    Textured,
-    MirroredFlat,
-    MirroredTextured,
+/// the texture's pattern, fixed per pipeline. lavapipe shades every side of a branch it cannot
+/// prove uniform, so one fragment stage for all patterns would compute all five on every textured
+/// pixel, and a texture branch would cost every untextured pixel as much.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct DrawKind {
+    pub(crate) mirrored: bool,
+    /// `Texture::code`'s pattern, 0 for none.
+    pub(crate) texture: u32,
 }
 
 impl DrawKind {
-    pub(crate) const COUNT: usize = 4;
-    pub(crate) const ALL: [DrawKind; Self::COUNT] = [
-        DrawKind::Flat,
-        DrawKind::Textured,
-        DrawKind::MirroredFlat,
-        DrawKind::MirroredTextured,
-    ];
+    /// Every handedness with every pattern.
+    pub(crate) const COUNT: usize = 2 * Texture::CODES as usize;
 
-    fn of(mirrored: bool, textured: bool) -> Self {
-        match (mirrored, textured) {
-            (false, false) => DrawKind::Flat,
-            (false, true) => DrawKind::Textured,
-            (true, false) => DrawKind::MirroredFlat,
-            (true, true) => DrawKind::MirroredTextured,
+    /// The kind at `index`, in the order of a scene's draws.
+    pub(crate) fn from_index(index: usize) -> Self {
+        DrawKind {
+            mirrored: index >= Texture::CODES as usize,
+            texture: index as u32 % Texture::CODES,
         }
     }
 
-    pub(crate) fn mirrored(self) -> bool {
-        matches!(self, DrawKind::MirroredFlat | DrawKind::MirroredTextured)
-    }
-
-    pub(crate) fn textured(self) -> bool {
-        matches!(self, DrawKind::Textured | DrawKind::MirroredTextured)
+    /// Where this kind's draw sits among a scene's: right-handed ones first, then by pattern.
+    pub(crate) fn index(self) -> usize {
+        usize::from(self.mirrored) * Texture::CODES as usize + self.texture as usize
     }
 }
 
@@ -125,7 +115,7 @@ pub(crate) struct Scratch {
     pub(crate) draws: Vec<[Range<u32>; DrawKind::COUNT]>,
     /// One scene's visible instances as (draw kind, depth of the bounding box centre along the
     /// view direction, index in the scene), sorted into drawing order.
-    order: Vec<(DrawKind, f32, u32)>,
+    order: Vec<(usize, f32, u32)>,
     /// Bytes between consecutive scenes' uniforms (the device's dynamic-offset alignment).
     uniform_stride: usize,
 }
@@ -194,7 +184,8 @@ impl Scratch {
                 let mesh = validate(instance, catalog, scene_index, instance_index)?;
                 if !is_outside(&planes, instance.world_from_local, mesh) {
                     let mirrored = Mat3::from_mat4(instance.world_from_local).determinant() < 0.0;
-                    let kind = DrawKind::of(mirrored, instance.material.texture != Texture::None);
+                    let texture = instance.material.texture.code().0;
+                    let kind = DrawKind { mirrored, texture }.index();
                     let center = instance
                         .world_from_local
                         .transform_point3(mesh.bounds_center);
@@ -229,7 +220,7 @@ impl Scratch {
                 let start = self.indices.len() as u32;
                 self.indices
                     .extend(local.iter().map(|&vertex| base | vertex));
-                let draw = &mut draws[kind as usize];
+                let draw = &mut draws[kind];
                 if Range::is_empty(draw) {
                     *draw = start..start;
                 }
@@ -401,6 +392,18 @@ mod tests {
         }
     }
 
+    fn kind(mirrored: bool, texture: u32) -> DrawKind {
+        DrawKind { mirrored, texture }
+    }
+
+    #[test]
+    fn draw_kinds_are_numbered_one_to_one() {
+        for index in 0..DrawKind::COUNT {
+            assert_eq!(DrawKind::from_index(index).index(), index);
+        }
+        assert_eq!(kind(true, Texture::CODES - 1).index(), DrawKind::COUNT - 1);
+    }
+
     fn instance(mesh: u32, world_from_local: Mat4) -> Instance {
         Instance::new(
             MeshId::from_index(mesh),
@@ -428,25 +431,25 @@ mod tests {
         let (cube, ball) = (catalog.meshes[0], catalog.meshes[1]);
         let per_scene = 2 * ball.index_count + 2 * cube.index_count;
         let right_handed = 2 * ball.index_count + cube.index_count;
-        // Untextured: the right-handed draw, then the mirrored one; the textured draws are empty.
-        let none = 0..0;
+        // Untextured: the right-handed draw, then the mirrored one; every other draw is empty.
+        let draws = |ranges: [(DrawKind, Range<u32>); 2]| {
+            let mut all: [Range<u32>; DrawKind::COUNT] = Default::default();
+            for (kind, range) in ranges {
+                all[kind.index()] = range;
+            }
+            all
+        };
+        let (flat, mirrored) = (kind(false, 0), kind(true, 0));
         assert_eq!(
             scratch.draws[0],
-            [
-                0..right_handed,
-                none.clone(),
-                right_handed..per_scene,
-                none.clone()
-            ]
+            draws([(flat, 0..right_handed), (mirrored, right_handed..per_scene)])
         );
         assert_eq!(
             scratch.draws[1],
-            [
-                per_scene..per_scene + right_handed,
-                none.clone(),
-                per_scene + right_handed..2 * per_scene,
-                none
-            ]
+            draws([
+                (flat, per_scene..per_scene + right_handed),
+                (mirrored, per_scene + right_handed..2 * per_scene)
+            ])
         );
         assert_eq!(scratch.instances.len(), 8);
         assert_eq!(scratch.uniforms.len(), 512);
@@ -469,7 +472,7 @@ mod tests {
     }
 
     #[test]
-    fn textured_instances_are_drawn_by_the_textured_pipelines() {
+    fn textured_instances_are_drawn_by_their_pattern_s_pipelines() {
         let catalog = catalog();
         let at = |x: f32| Mat4::from_translation(Vec3::new(x, 0.0, 0.0));
         let mirror = Mat4::from_scale(Vec3::new(-1.0, 1.0, 1.0));
@@ -486,11 +489,16 @@ mod tests {
         scratch.prepare(&[scene], &catalog, 1.0).unwrap();
         let (cube, ball) = (catalog.meshes[0], catalog.meshes[1]);
         let (c, b) = (cube.index_count, ball.index_count);
-        // Flat, textured, mirrored flat, mirrored textured; together every index once.
-        assert_eq!(scratch.draws[0], [0..c, c..c + b, 0..0, c + b..2 * c + b]);
+        // Flat, then wood, then mirrored wood; together every index once.
+        let wood = Texture::Wood.code().0;
+        let mut expected: [Range<u32>; DrawKind::COUNT] = Default::default();
+        expected[kind(false, 0).index()] = 0..c;
+        expected[kind(false, wood).index()] = c..c + b;
+        expected[kind(true, wood).index()] = c + b..2 * c + b;
+        assert_eq!(scratch.draws[0], expected);
         assert_eq!(scratch.indices.len() as u32, 2 * c + b);
         let textures: Vec<u32> = scratch.instances.iter().map(|i| i.texture).collect();
-        assert_eq!(textures, [0, Texture::Wood.code().0, Texture::Wood.code().0]);
+        assert_eq!(textures, [0, wood, wood]);
     }
 
     #[test]

@@ -77,7 +77,7 @@ pub(crate) struct Downsample {
 /// Device objects created once: pipelines, targets, uniform and readback buffers.
 pub(crate) struct Gpu {
     /// The scene pipelines, one per [`DrawKind`] in its order: back or front faces culled (the
-    /// latter for instances whose transform mirrors), with or without the texture.
+    /// latter for instances whose transform mirrors), and the texture's pattern.
     pub(crate) pipelines: [wgpu::RenderPipeline; DrawKind::COUNT],
     pub(crate) scene_uniforms: wgpu::Buffer,
     pub(crate) scene_layout: wgpu::BindGroupLayout,
@@ -143,7 +143,9 @@ impl Gpu {
             bind_group_layouts: &[Some(&scene_layout)],
             immediate_size: 0,
         });
-        let pipelines = DrawKind::ALL.map(|kind| scene_pipeline(device, &layout, &shader, kind));
+        let pipelines = std::array::from_fn(|index| {
+            scene_pipeline(device, &layout, &shader, DrawKind::from_index(index))
+        });
 
         let (layers, factor) = (max_batch, supersample);
         let attachment = wgpu::TextureUsages::RENDER_ATTACHMENT;
@@ -282,7 +284,7 @@ fn scene_pipeline(
     shader: &wgpu::ShaderModule,
     kind: DrawKind,
 ) -> wgpu::RenderPipeline {
-    let cull = if kind.mirrored() {
+    let cull = if kind.mirrored {
         wgpu::Face::Front
     } else {
         wgpu::Face::Back
@@ -313,12 +315,15 @@ fn scene_pipeline(
         multisample: Default::default(),
         fragment: Some(wgpu::FragmentState {
             module: shader,
-            entry_point: Some(if kind.textured() {
-                "fs_textured"
-            } else {
+            entry_point: Some(if kind.texture == 0 {
                 "fs_flat"
+            } else {
+                "fs_textured"
             }),
-            compilation_options: Default::default(),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &[("TEXTURE", f64::from(kind.texture))],
+                ..Default::default()
+            },
             targets: &[
                 Some(wgpu::ColorTargetState {
                     format: COLOR_FORMAT,

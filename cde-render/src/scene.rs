@@ -71,6 +71,9 @@ pub enum Texture {
 }
 
 impl Texture {
+    /// How many pattern codes there are (`code().0` is below this; 0 is none).
+    pub(crate) const CODES: u32 = 6;
+
     /// The shader's code for the pattern and its parameter.
     pub(crate) fn code(self) -> (u32, f32) {
         match self {

@@ -2,7 +2,7 @@
 //
 // Vertex pulling: there are no vertex buffers. Each index names an instance slot (high bits) and
 // a vertex of that instance's mesh (low `vertex_bits` bits), so one draw covers all of a scene's
-// instances of one kind (`batch::DrawKind`: culled face, textured or not).
+// instances of one kind (`batch::DrawKind`: the culled face and the texture's pattern).
 // Per scene: a uniform block at a dynamic offset.
 
 // One light. Directional lights (position.w = 0) have no cone or attenuation.
@@ -65,8 +65,8 @@ struct VertexOut {
     // The surface point in the instance's frame, in metres (the unit mesh's point times the
     // instance's scale along each local axis).
     @location(3) texture_position: vec3<f32>,
-    @location(4) @interpolate(flat) texture: u32,
-    @location(5) @interpolate(flat) texture_size: f32,
+    // Textured only: the pattern's parameter (the pipeline fixes the pattern).
+    @location(4) @interpolate(flat) texture_size: f32,
 };
 
 // Blinn-Phong exponent: a broad highlight, as on painted metal or plastic.
@@ -111,7 +111,6 @@ fn vs_main(@builtin(vertex_index) index: u32) -> VertexOut {
     var out: VertexOut;
     out.clip_position = scene.clip_from_world * world;
     out.object_id = instance.object_id;
-    out.texture = instance.texture;
     out.texture_size = instance.texture_size;
     if (instance.texture == 0u) {
         out.color = clamp(lit + highlights, vec3<f32>(0.0), vec3<f32>(1.0));
@@ -232,12 +231,16 @@ fn fs_flat(in: VertexOut) -> FragmentOut {
     return out;
 }
 
+// The pattern of a textured pipeline, set when the pipeline is made (one per pattern, so that the
+// `switch` in `pattern` folds away: lavapipe would otherwise compute every case on every pixel).
+override TEXTURE: u32 = 0u;
+
 // Textured instances: the texture scales the diffuse part, then the highlight is added.
 @fragment
 fn fs_textured(in: VertexOut) -> FragmentOut {
     // The pixel's footprint on the surface, per axis of the instance frame (m).
     let footprint = fwidth(in.texture_position);
-    let factor = pattern(in.texture, in.texture_position, in.texture_size, footprint);
+    let factor = pattern(TEXTURE, in.texture_position, in.texture_size, footprint);
     var out: FragmentOut;
     out.color = vec4<f32>(clamp(in.color * factor + in.specular, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
     out.object_id = in.object_id;
