@@ -98,7 +98,7 @@ pub enum RenderQuality {
     #[default]
     Textured,
     /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), for
-    /// comparing with earlier runs. It costs about the same to render (the shader is the same).
+    /// comparing with earlier runs. It renders at about the same cost (within the timing noise).
     Flat,
 }
 
