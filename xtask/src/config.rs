@@ -12,7 +12,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use cde_agents::{AgentConfig, Method};
 use cde_core::{RunConfig, TaskSpec};
-use cde_envs::EnvConfig;
+use cde_envs::{EnvConfig, RenderQuality};
 use serde::{Deserialize, Serialize};
 
 /// Everything a run needs; written to `RUN_DIR/config.toml` before the first step.
@@ -111,10 +111,21 @@ impl TrainConfig {
             );
         }
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        toml::from_str::<toml::Table>(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let table = toml::from_str::<toml::Table>(&text).with_context(|| format!("parsing {}", path.display()))?;
         let origins = Origins { file: Some((path, &text)), whole_file: true, overrides };
         let mut config: TrainConfig =
             cde_core::parse_toml_with_overrides(&text, overrides).map_err(|e| origins.core_error(e))?;
+        // A run's config.toml holds every field. One without `env.camera.render_quality` was
+        // written before the textured look existed (issue 17), so the run was trained in the flat
+        // look and continues in it.
+        let camera = table.get("env").and_then(|env| env.get("camera"));
+        if camera.is_none_or(|camera| camera.get("render_quality").is_none()) {
+            config.env.camera.render_quality = RenderQuality::Flat;
+            eprintln!(
+                "{} predates env.camera.render_quality: continuing in the flat look it was trained in",
+                path.display()
+            );
+        }
         config.align(&origins)?;
         Ok(config)
     }
@@ -284,6 +295,21 @@ mod tests {
         let path = dir.path().join("config.toml");
         std::fs::write(&path, config.to_toml().unwrap()).unwrap();
         assert_eq!(TrainConfig::load(&path).unwrap(), config);
+    }
+
+    #[test]
+    fn a_run_from_before_the_textured_look_continues_flat() {
+        let config = TrainConfig::resolve(Preset::Quick, None, &[]).unwrap();
+        assert_eq!(config.env.camera.render_quality, RenderQuality::Textured, "the default look");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        let text = config.to_toml().unwrap();
+        let old: String = text.lines().filter(|line| !line.starts_with("render_quality")).map(|line| format!("{line}\n")).collect();
+        assert_ne!(old, text, "the dump names the look");
+        std::fs::write(&path, old).unwrap();
+        assert_eq!(TrainConfig::load(&path).unwrap().env.camera.render_quality, RenderQuality::Flat);
+        std::fs::write(&path, text).unwrap();
+        assert_eq!(TrainConfig::load(&path).unwrap(), config, "a run that names its look keeps it");
     }
 
     #[test]
