@@ -1,11 +1,12 @@
 //! Laying out a batch on the CPU: per-scene uniforms, per-instance data and index lists.
 //!
 //! The vertex shader pulls its vertices itself, so a whole scene is one indexed draw per
-//! [`DrawKind`] it uses (mirrored or not, and the texture's pattern): each index is `slot << vertex_bits | vertex`, naming an instance slot
-//! and a vertex of that instance's mesh. A software rasterizer pays several microseconds per draw
-//! or instance however small; this way it pays them once per scene. Instances entirely outside
-//! the view frustum are left out (they could not cover a pixel). The layout of a scene depends on
-//! that scene alone, so it draws the same wherever it sits in a batch.
+//! [`DrawKind`] it uses (mirrored or not, and the texture's pattern): each index is
+//! `slot << vertex_bits | vertex`, naming an instance slot and a vertex of that instance's mesh.
+//! A software rasterizer pays several microseconds per draw or instance however small; this way
+//! it pays them once per draw kind of a scene. Instances entirely outside the view frustum are
+//! left out (they could not cover a pixel). The layout of a scene depends on that scene alone, so
+//! it draws the same wherever it sits in a batch.
 
 use std::ops::Range;
 
@@ -334,10 +335,9 @@ fn light_raw(light: &Light, camera: &Camera) -> LightRaw {
     let rgb = |color: [f32; 3], w: f32| Vec3::from(color).extend(w).to_array();
     let directional = |towards: Vec3| LightRaw {
         position: towards.normalize().extend(0.0).to_array(),
-        spot_direction: [0.0, 0.0, 0.0, -2.0],
         diffuse: rgb(light.diffuse, 0.0),
         specular: rgb(light.specular, 0.0),
-        attenuation: [1.0, 0.0, 0.0, 0.0],
+        ..LightRaw::OFF
     };
     match light.kind {
         LightKind::Directional { direction } => directional(direction),

@@ -6,7 +6,7 @@
 //! Every scene is rasterized with identical coordinates whatever its place in the batch, which is
 //! what makes a batch byte-identical to single renders. (A tall atlas with one viewport per scene
 //! is not: the viewport offset is added in f32 before snapping to the sub-pixel grid, so rounding
-//! depends on the offset.) Within a pass a scene is up to four draws (see `batch::DrawKind`).
+//! depends on the offset.) Within a pass a scene is one draw per `batch::DrawKind` it uses.
 
 use std::sync::{Arc, Mutex, mpsc};
 

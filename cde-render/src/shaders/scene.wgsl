@@ -84,10 +84,9 @@ fn vs_main(@builtin(vertex_index) index: u32) -> VertexOut {
     let to_eye = normalize(scene.camera_position.xyz - world.xyz);
     var diffuse_light = vec3<f32>(0.0);
     var highlights = vec3<f32>(0.0);
-    // A fixed trip count and no branch on a uniform value: lavapipe (Mesa 22-23) recompiles a
-    // shader whose control flow depends on a uniform at every bind of its uniform block, to inline
-    // the value (a loop to `light_count` made every rendered step 36x slower on a cold shader
-    // cache). Unused slots hold a light of colour 0.
+    // A fixed trip count and no branch on a uniform value: lavapipe (Mesa 22.3) recompiles a
+    // shader whose control flow is decided by uniforms at every bind of its uniform block, to
+    // inline them (see tests/it/shader_flow.rs). Unused slots hold a light of colour 0.
     for (var i = 0u; i < MAX_LIGHTS; i++) {
         let light = scene.lights[i];
         let is_spot = light.position.w != 0.0;
