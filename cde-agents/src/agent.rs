@@ -16,7 +16,7 @@ use crate::cde::{self, ConceptEmbeddings, ConceptHeadConfig, MaskDecoderConfig};
 use crate::checks::{check_acting_inputs, check_batch, check_observations};
 use crate::concept::{ConceptModel, Gate, Reconstruction};
 use crate::encoder_grad::EncoderTape;
-use crate::config::{AgentConfig, ConceptInput, GateSource, IntrinsicTiming, encoder_sizes};
+use crate::config::{AgentConfig, BeforeFirstUpdate, ConceptInput, GateSource, IntrinsicTiming, encoder_sizes};
 use crate::drqv2::{self, Actor, Critic, Encoder, EncoderConfig, Features, HeadConfig};
 use crate::error::{Error, Result};
 use crate::exploration::{
@@ -441,7 +441,12 @@ impl Agent {
             reconstruction: reconstruction.as_ref(),
             device: &self.device,
         };
-        exploration::collection_rewards(&mut self.explorations, &collection, count)
+        let rewards = exploration::collection_rewards(&mut self.explorations, &collection, count)?;
+        // Computed either way, so the methods' state advances alike; only what is stored differs.
+        if self.num_updates == 0 && self.config.intrinsic_before_first_update == BeforeFirstUpdate::Zero {
+            return Ok(vec![0.0; count]);
+        }
+        Ok(rewards)
     }
 
     /// The decoder's mask probabilities for `count` observations `[N, 3K, H, W]`: `[N, C, H, W]`

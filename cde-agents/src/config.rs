@@ -225,6 +225,35 @@ impl IntrinsicTiming {
     }
 }
 
+/// What the intrinsic rewards of the steps before the agent's first update are
+/// (`intrinsic_before_first_update`). During DrQ-v2's seed phase (the first `num_seed_frames`,
+/// random actions, no update) CDE's untrained decoder predicts p = 0.5 everywhere, so its
+/// reconstruction reward is γ·clip(BCE, 0, 1) = 0.5·ln 2 = 0.347 on every step, on start-pose
+/// states, and stays in the replay for the whole run; RGBM's pixel reward and DRND's bonus are
+/// likewise paid by networks that have not learned anything. Algorithm 1 is silent on the seed
+/// phase.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BeforeFirstUpdate {
+    /// Stored as the methods compute them (Algorithm 1 read literally; every run before
+    /// December 23, 2026).
+    #[default]
+    Paid,
+    /// Stored as 0 until the first update; the methods still run (their state advances as with
+    /// `paid`), so only the stored rewards of those steps differ.
+    Zero,
+}
+
+impl BeforeFirstUpdate {
+    /// The name used in configs (`paid`, `zero`).
+    pub fn name(self) -> &'static str {
+        match self {
+            BeforeFirstUpdate::Paid => "paid",
+            BeforeFirstUpdate::Zero => "zero",
+        }
+    }
+}
+
 /// Which frame of a replay sample an intrinsic reward is computed on when
 /// `intrinsic_timing = update` (with `collect`, it is always the new observation o_{t+1}).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -428,6 +457,11 @@ pub struct AgentConfig {
     /// When the intrinsic rewards are computed: `collect` (after each env step, stored with the
     /// transition) or `update` (on each replay batch) ([`IntrinsicTiming`]). [PAPER] `collect`.
     pub intrinsic_timing: IntrinsicTiming,
+    /// The collection-time intrinsic rewards of the steps before the first update: `paid` or
+    /// `zero` ([`BeforeFirstUpdate`]; applies to every method that rewards at collection: CDE's
+    /// reconstruction reward, RGBM's pixel reward, DRND). [ASSUMPTION] `paid`, Algorithm 1 read
+    /// literally, kept until the seed-phase diagnostic (docs/results.md) decides the default.
+    pub intrinsic_before_first_update: BeforeFirstUpdate,
     /// The concept head, decoder and reconstruction reward (CDE variants).
     pub cde: CdeConfig,
     /// The pixel-count shaping reward (RGBM, RGBM-DRND, ablation rows with PR).
@@ -455,6 +489,7 @@ impl Default for AgentConfig {
             stddev_schedule: "linear(1.0,0.1,100000)".to_owned(),
             stddev_clip: 0.3,
             intrinsic_timing: IntrinsicTiming::Collect,
+            intrinsic_before_first_update: BeforeFirstUpdate::Paid,
             cde: CdeConfig::default(),
             pixel_reward: PixelRewardConfig::default(),
             drnd: DrndConfig::default(),

@@ -71,8 +71,8 @@ pub use agent::Agent;
 pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
 pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, cde_loss, gate_from_counts, gate_from_logits, mix};
 pub use config::{
-    AgentConfig, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput, GateSource,
-    IntrinsicTiming, Method, PixelRewardConfig, RewardFrame,
+    AgentConfig, BeforeFirstUpdate, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput,
+    GateSource, IntrinsicTiming, Method, PixelRewardConfig, RewardFrame,
 };
 pub use cde_core::DeviceKind;
 pub use device::burn_device;

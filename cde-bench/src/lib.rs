@@ -28,7 +28,7 @@ macro_rules! use_mimalloc {
 
 mod clock;
 
-pub use clock::process_cpu_time;
+pub use clock::{process_cpu_time, thread_cpu_time};
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -124,9 +124,73 @@ pub fn criterion() -> Criterion<Clock> {
 mod tests {
     use super::*;
 
-    /// Busy work advances the CPU clock; sleeping advances only the wall clock.
+    /// Burns CPU on its own thread until it is dropped: the neighbour that the test harness's
+    /// other tests are, made certain.
+    struct Burner {
+        stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+        thread: Option<std::thread::JoinHandle<u64>>,
+    }
+
+    impl Burner {
+        fn start() -> Burner {
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = stop.clone();
+            let (started, running) = std::sync::mpsc::channel();
+            let thread = std::thread::spawn(move || {
+                started.send(()).unwrap();
+                let mut x = 0u64;
+                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = x.wrapping_add(std::hint::black_box(1));
+                }
+                x
+            });
+            running.recv().unwrap();
+            Burner { stop, thread: Some(thread) }
+        }
+    }
+
+    impl Drop for Burner {
+        fn drop(&mut self) {
+            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            if let Some(thread) = self.thread.take() {
+                std::hint::black_box(thread.join().unwrap());
+            }
+        }
+    }
+
+    /// A sleeping thread's own CPU clock stands still however busy its neighbours are, while the
+    /// process clock counts their work.
     #[test]
-    fn cpu_clock_counts_work_not_sleep() {
+    fn thread_clock_ignores_busy_neighbours() {
+        let _burner = Burner::start();
+        let (thread, process) = (thread_cpu_time(), process_cpu_time());
+        std::thread::sleep(Duration::from_millis(50));
+        let slept = thread_cpu_time() - thread;
+        assert!(slept < Duration::from_millis(25), "sleeping used {slept:?} of the thread's CPU");
+        // The burner ran (on another core, or time-shared with the harness): the process clock moved.
+        assert!(process_cpu_time() - process > slept, "the process clock did not count the burning neighbour");
+    }
+
+    /// Busy work advances the process CPU clock; sleeping does not. Measured in a process of its
+    /// own (this test binary run again with only [`process_clock_in_a_quiet_process`]), because
+    /// here the harness's other tests run on other threads of the same process and the process
+    /// clock counts their work too.
+    #[test]
+    fn process_clock_counts_work_not_sleep() {
+        let _burner = Burner::start(); // a busy neighbour here must not matter there
+        let exe = std::env::current_exe().unwrap();
+        let out = std::process::Command::new(exe)
+            .args(["--exact", "tests::process_clock_in_a_quiet_process", "--ignored", "--test-threads=1", "--nocapture"])
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+        assert!(stdout.contains("1 passed"), "the child ran no test:\n{stdout}");
+    }
+
+    #[test]
+    #[ignore = "runs as a child process of process_clock_counts_work_not_sleep (the process clock needs a process with no other tests in it)"]
+    fn process_clock_in_a_quiet_process() {
         let start = Clock::ProcessCpu.now();
         std::thread::sleep(Duration::from_millis(50));
         let slept = Clock::ProcessCpu.now() - start;

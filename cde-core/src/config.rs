@@ -105,6 +105,18 @@ pub struct RunConfig {
     /// Episodes per evaluation, deterministic policy (default 10: DrQ-v2); 0 disables evaluation.
     #[serde(default = "defaults::num_eval_episodes")]
     pub num_eval_episodes: u32,
+    /// Which starts the evaluations draw (default `fresh`): `fresh` draws new episodes at every
+    /// evaluation from an eval stream of the run seed, as DrQ-v2's eval env keeps its RNG stream,
+    /// so no two evaluations and no two run seeds replay the same starts; `fixed` replays one
+    /// common set (the same `num_eval_episodes` starts at every evaluation and for every run
+    /// seed: runs before December 23, 2026 evaluated this way), for paired comparisons.
+    #[serde(default)]
+    pub eval_episodes_from: EvalEpisodes,
+    /// Episodes of the final evaluation at the end of the run (default 50), drawn as
+    /// `eval_episodes_from` says from a stream of their own; 0 ends the run with an ordinary
+    /// evaluation of `num_eval_episodes` instead. Logged in eval.csv with `final` = 1.
+    #[serde(default = "defaults::final_eval_episodes")]
+    pub final_eval_episodes: u32,
     /// Frames per stacked observation (default 3: DrQ-v2 `frame_stack`).
     #[serde(default = "defaults::frame_stack")]
     pub frame_stack: usize,
@@ -160,6 +172,57 @@ impl RunConfig {
     pub const RESUMABLE_FIELDS: [&'static str; 4] = ["max_wall_s", "num_train_frames", "device", "checkpoint_every_frames"];
 }
 
+/// Where the evaluation episodes' starts come from (`run.eval_episodes_from`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EvalEpisodes {
+    /// New starts at every evaluation, from an eval stream of the run seed.
+    #[default]
+    Fresh,
+    /// One common set of starts for every evaluation and every run seed.
+    Fixed,
+}
+
+/// The env seed of evaluation episodes: offset so they never coincide with training seeds.
+const EVAL_SEED_OFFSET: u64 = 1 << 40;
+
+impl EvalEpisodes {
+    /// The env seed of episode `index` of the evaluation numbered `evaluation` (0, 1, ... in the
+    /// order the run makes them; the final evaluation passes [`EvalEpisodes::FINAL`]) of the run
+    /// seeded `run_seed`. `Fixed` ignores the run seed and the evaluation:
+    /// `2^40 + index`, the set every run evaluated on before the fresh protocol.
+    pub fn episode_seed(self, run_seed: u64, evaluation: u64, index: u64) -> u64 {
+        match self {
+            EvalEpisodes::Fixed => EVAL_SEED_OFFSET + index,
+            // SplitMix64 of the three numbers: distinct streams per run seed and evaluation. The
+            // top bit keeps every fresh seed apart from the fixed set, and from the training
+            // episodes' seeds (`run_seed * 1_000_003 + episode`) for run seeds below 2^43.
+            EvalEpisodes::Fresh => {
+                let mixed = splitmix64(splitmix64(splitmix64(run_seed ^ 0xE7A1_5EED) ^ evaluation) ^ index);
+                mixed | (1 << 63)
+            }
+        }
+    }
+
+    /// The evaluation number of the end-of-run evaluation (its starts differ from every periodic one).
+    pub const FINAL: u64 = u64::MAX;
+
+    /// The name used in configs (`fresh`, `fixed`).
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalEpisodes::Fresh => "fresh",
+            EvalEpisodes::Fixed => "fixed",
+        }
+    }
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// The defaults, one function per field so serde and [`RunConfig::new`] share them.
 mod defaults {
     use super::{DeviceKind, MaskSpec};
@@ -184,6 +247,9 @@ mod defaults {
     }
     pub fn num_eval_episodes() -> u32 {
         10
+    }
+    pub fn final_eval_episodes() -> u32 {
+        50
     }
     pub fn frame_stack() -> usize {
         3
@@ -262,6 +328,8 @@ impl RunConfig {
             num_expl_steps: defaults::num_expl_steps(),
             eval_every_frames: defaults::eval_every_frames(),
             num_eval_episodes: defaults::num_eval_episodes(),
+            eval_episodes_from: EvalEpisodes::default(),
+            final_eval_episodes: defaults::final_eval_episodes(),
             frame_stack: defaults::frame_stack(),
             action_repeat: defaults::action_repeat(),
             image_size: defaults::image_size(),
@@ -464,6 +532,40 @@ fn field_at(text: &str, span: Option<std::ops::Range<usize>>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::HashSet;
+
+    /// `fresh` never gives the same start twice: not between evaluations, not between run seeds,
+    /// not against the final evaluation or the `fixed` set; `fixed` is the set every run
+    /// evaluated on before (2^40 + index), whatever the seed and evaluation.
+    #[test]
+    fn fresh_eval_episodes_differ_between_evaluations_and_run_seeds() {
+        let mut seen = HashSet::new();
+        for run_seed in 0..4 {
+            for evaluation in (0..30).chain([EvalEpisodes::FINAL]) {
+                for index in 0..50 {
+                    let seed = EvalEpisodes::Fresh.episode_seed(run_seed, evaluation, index);
+                    assert!(seen.insert(seed), "seed {seed} drawn twice (run {run_seed}, evaluation {evaluation}, episode {index})");
+                    assert!(seed >= 1 << 63, "fresh seeds stay apart from the fixed set and the training seeds");
+                }
+            }
+        }
+        for (run_seed, evaluation) in [(0, 0), (1, 0), (0, 7), (5, EvalEpisodes::FINAL)] {
+            let fixed: Vec<u64> = (0..10).map(|i| EvalEpisodes::Fixed.episode_seed(run_seed, evaluation, i)).collect();
+            assert_eq!(fixed, (0..10).map(|i| (1u64 << 40) + i).collect::<Vec<_>>());
+        }
+        // The same arguments, the same start: a resumed run draws what it would have.
+        assert_eq!(EvalEpisodes::Fresh.episode_seed(3, 2, 1), EvalEpisodes::Fresh.episode_seed(3, 2, 1));
+    }
+
+    #[test]
+    fn eval_protocol_fields_parse_and_default() {
+        let config = RunConfig::from_toml("task = \"microwave\"").unwrap();
+        assert_eq!((config.eval_episodes_from, config.final_eval_episodes), (EvalEpisodes::Fresh, 50));
+        let config = RunConfig::from_toml("task = \"microwave\"\neval_episodes_from = \"fixed\"\nfinal_eval_episodes = 0").unwrap();
+        assert_eq!((config.eval_episodes_from, config.final_eval_episodes), (EvalEpisodes::Fixed, 0));
+        let err = RunConfig::from_toml("task = \"microwave\"\neval_episodes_from = \"random\"").unwrap_err().to_string();
+        assert!(err.contains("fresh") && err.contains("fixed"), "{err}");
+    }
 
     fn field_of(err: Error) -> String {
         match err {

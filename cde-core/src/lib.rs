@@ -47,7 +47,7 @@ mod fsutil;
 mod replay;
 mod schedule;
 
-pub use config::{DeviceKind, RunConfig, apply_overrides, parse_toml_with_overrides};
+pub use config::{DeviceKind, EvalEpisodes, RunConfig, apply_overrides, parse_toml_with_overrides};
 pub use frame_stack::{DEFAULT_FRAME_STACK, FrameStack, hwc_to_chw, stack_frame_indices};
 pub use fsutil::{sync_dir, write_atomic, write_atomic_with};
 pub use replay::{

@@ -155,15 +155,17 @@ fn malformed_replies_are_clear_errors_without_retries() {
 
 #[test]
 fn a_slow_reply_times_out_on_every_attempt_and_never_hangs() {
-    let slow = Reply { delay: Duration::from_secs(3), ..Reply::ok(completion("['late']")) };
+    // The delay is 100x the client's timeout, so the bound below tells "gave up" from "waited"
+    // however slow or loaded the machine is (it checks behaviour, not speed).
+    let slow = Reply { delay: Duration::from_secs(30), ..Reply::ok(completion("['late']")) };
     let (url, _log) = serve(vec![slow.clone(), slow]);
     let client = LlmClient::new(LlmConfig { timeout_s: 0.3, max_attempts: 2, ..config(&url) });
     let started = Instant::now();
     let err = client.ask("Lift the cube").unwrap_err();
     assert!(matches!(err, ConceptError::Timeout { attempts: 2, .. }), "{err:?}");
     assert!(err.to_string().contains("timed out"), "{err}");
-    // Both attempts gave up long before the server's 3 s delay ended.
-    assert!(started.elapsed() < Duration::from_millis(2500), "{:?}", started.elapsed());
+    // Both attempts gave up long before the server's 30 s delay ended.
+    assert!(started.elapsed() < Duration::from_secs(15), "{:?}", started.elapsed());
 }
 
 #[test]

@@ -358,13 +358,10 @@ fn the_reference_sidecar_speaks_the_protocol() {
 
 #[test]
 fn the_reference_sidecar_explains_missing_packages() {
-    let probe = std::process::Command::new("python3").args(["-c", "import torch, transformers, sam2"]).output();
-    if probe.is_ok_and(|out| out.status.success()) {
-        eprintln!("skipped: Grounded-SAM2's packages are installed here, so the script would load models");
-        return;
-    }
-    let config =
-        ExternalConfig { max_consecutive_failures: 1, ..ExternalConfig::new("python3", vec![reference_script()]) };
+    // `-S` (no site-packages) and `-I` (no user site, no PYTHON* variables) make a Python without
+    // Grounded-SAM2's packages wherever the test runs, even where torch and sam2 are installed.
+    let args = vec!["-I".to_owned(), "-S".to_owned(), reference_script()];
+    let config = ExternalConfig { max_consecutive_failures: 1, ..ExternalConfig::new("python3", args) };
     let (rgb, truth, _) = frame();
     let err = ExternalMaskSource::new(config, concepts()).masks(&rgb, &truth).unwrap_err().to_string();
     assert!(err.contains("exited") && err.contains("pip install"), "{err}");

@@ -44,11 +44,35 @@
 //! Lift episodes last 250 steps (`episode_steps`). Scene details the sources leave open (fixed, not config): the knobs and
 //! the light switch sit on a stove front at `y = 0.69` m reaching z 2.40 m; a knob's grip bar is
 //! vertical at angle 0; knobs 1 and 3, the hinge-cabinet doors are fixed; the microwave door and
-//! the slide door weigh 1 kg; the kettle and the burner/light display followers are left out; the
-//! STL meshes are replaced by the collision primitives.
+//! the slide door weigh 1 kg; the kettle is a free body at its `init_qpos` pose (no task's
+//! object); the burner/light display followers are left out; the STL meshes are replaced by the
+//! collision primitives.
 //! The concept masks follow the concept names of `cde_core::TaskSpec`: the microwave and cabinet
 //! masks cover the handle (bar and standoffs) only, not the whole door body a SEAR-style body mask
 //! (sear-rl/sear-rl) would (`TaskEnv::concept_object_ids` lists the ids behind each mask).
+//!
+//! ## What a reset randomises
+//!
+//! `reset(seed)` seeds one ChaCha8 generator with `seed` and redraws everything below from a clone
+//! of the task's template world; nothing else is random (no observation noise: the masks are
+//! degraded downstream). References: FrankaKitchen-v1 = [GR-franka] `reset_model`, `_get_obs` and
+//! [GR-kitchen] `init_qpos`, `_get_obs`; Lift = [RS-lift] `_load_model`, `_reset_internal`, with
+//! robosuite's `robots/robot.py` (`Robot.reset`), `utils/placement_samplers.py`
+//! (`UniformRandomSampler`) and `utils/mjcf_utils.py` (`get_size`).
+//!
+//! | Task | CDE-rs | Reference |
+//! |---|---|---|
+//! | Microwave, Knob, Switch, Cabinet | Arm joints 1-7: the reset posture + N(0, `joint_noise_rad` = 0.02 rad) each, then clamped 0.01 rad inside the limits. Fixed: fingers (3.7 cm each), every kitchen joint (0), the kettle (its `init_qpos` pose). The reset posture is the kitchen `init_qpos` (knob, switch, cabinet) or its 35-degree pitched IK solve (microwave, `reset_pitch_deg`). | No reset randomness: qpos = the fixed `init_qpos` (kitchen joints within 7 mrad of 0, the kettle at its pose), qvel = 0. Only per-step observation noise, uniform: +-`robot_noise_ratio` (0.01) x `pos_noise_amp` (0.1, `franka_config.xml`) = +-0.001 rad on the 9 robot joints, +-`object_noise_ratio` (0.0005) x amp (0.0005 to 0.1) on the object joints; it also feeds the joint-velocity controller. D4RL's `kitchen_multitask_v0.py`: the same fixed reset, `robot_noise_ratio` 0.1; PSL's d4rl fork: 0. |
+//! | Lift | Arm joints: robosuite's `init_qpos` + N(0, 0.02 rad) each, clamped as above. Cube: one half-size U[0.020, 0.022) m for all three axes; centre x, y each U[-0.03, 0.03) m about the table centre; yaw U[0, 2 pi); centre 1 cm above its resting height (it drops). Fixed: fingers open, 4 cm each. | `initialization_noise="default"` = `{"magnitude": 0.02, "type": "gaussian"}`: N(0, 0.02 rad) on the 7 arm joints, unclamped; gripper at its `init_qpos` (2.08 cm each finger). `BoxObject(size_min=[0.020]*3, size_max=[0.022]*3)`: each half-extent drawn on its own (a box, not always a cube), redrawn per reset (`hard_reset=True`). `UniformRandomSampler(x_range=[-0.03, 0.03], y_range=[-0.03, 0.03], rotation=None` (yaw U[0, 2 pi)), `ensure_object_boundary_in_range=False, reference_pos=table_offset, z_offset=0.01)`. |
+//!
+//! So Lift matches robosuite up to the cube's one half-size (robosuite's three differ by up to
+//! 2 mm), the clamp (not reached at 0.02 rad) and the fingers' fixed opening. The kitchen tasks
+//! are stochastic where the reference is not, but barely, which matters for evaluation: seeds
+//! differ only in the arm jitter, about 1.5 cm median (3.2 cm at the 95th percentile) at the tool
+//! point and 2.5 degrees at the hand (derived from the DH table, not measured in the env), with
+//! the hand held at the jittered orientation all episode, every object starting in the same
+//! place, and for knob, switch and cabinet joint 2's noise one-sided, because its reset value
+//! sits on the clamp (the XML value lies past the standard limit).
 //!
 //! # Sources
 //!

@@ -160,6 +160,7 @@ mod tests {
             "run.num_expl_steps=40".to_owned(),
             "run.eval_every_frames=60".to_owned(),
             "run.num_eval_episodes=1".to_owned(),
+            "run.final_eval_episodes=1".to_owned(),
             "run.batch_size=4".to_owned(),
             "env.episode_steps=30".to_owned(),
         ]

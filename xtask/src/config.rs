@@ -59,6 +59,7 @@ impl TrainConfig {
             run.num_expl_steps = 200;
             run.eval_every_frames = 300;
             run.num_eval_episodes = 2;
+            run.final_eval_episodes = 2;
             run.batch_size = 16;
             config.env.episode_steps = Some(100);
         }

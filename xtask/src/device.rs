@@ -192,6 +192,7 @@ fn train(args: &DeviceCheckArgs, out: &Path, budget_s: f64) -> Result<Value> {
                 "run.num_expl_steps=40",
                 "run.eval_every_frames=60",
                 "run.num_eval_episodes=1",
+                "run.final_eval_episodes=1",
                 "run.batch_size=2",
                 "env.episode_steps=20",
             ]

@@ -140,6 +140,11 @@ struct EvalArgs {
     /// Seed of the evaluation episodes.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Exploration noise added to the deterministic policy's actions: a std (e.g. 0.3; 0 is the
+    /// deterministic policy) or `train`, the std the run's schedule gives at the checkpoint's
+    /// step. Separates a policy's competence from its noise.
+    #[arg(long, default_value = "0")]
+    noise: xtask::train::EvalNoise,
     /// Write a GIF of the first episode into this directory.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -268,7 +273,7 @@ fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Train(args) => run_train(args),
-        Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.out.as_deref()).map(|_| ()),
+        Command::Eval(args) => train::eval(&args.checkpoint, args.episodes, args.seed, args.noise, args.out.as_deref()).map(|_| ()),
         Command::Iou(args) => {
             use cde_core::VlmPreset;
             let seed = if args.calibrate { VlmPreset::CALIBRATION_SEED } else { 0 };

@@ -28,6 +28,7 @@ const TINY: &[&str] = &[
     "run.num_expl_steps=40",
     "run.eval_every_frames=60",
     "run.num_eval_episodes=1",
+    "run.final_eval_episodes=1",
     "run.batch_size=4",
     "env.episode_steps=30",
 ];
@@ -112,9 +113,12 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     assert_eq!(read_column(&run_dir.join("train.csv"), "frame"), [30.0, 60.0, 90.0, 120.0]);
     let critic_loss = read_column(&run_dir.join("train.csv"), "critic_loss");
     assert!(critic_loss[3].is_finite(), "updates ran and were logged: {critic_loss:?}");
-    // Evaluations at frames 0, 60 and the end.
+    // Evaluations at frames 0, 60 and the end, the last one the final evaluation.
     assert_eq!(read_column(&run_dir.join("eval.csv"), "frame"), [0.0, 60.0, 120.0]);
-    assert!(read_column(&run_dir.join("eval.csv"), "success_rate").iter().all(|r| (0.0..=1.0).contains(r)));
+    assert_eq!(read_column(&run_dir.join("eval.csv"), "final"), [0.0, 0.0, 1.0]);
+    for rate in ["success_rate", "success_at_end_rate"] {
+        assert!(read_column(&run_dir.join("eval.csv"), rate).iter().all(|r| (0.0..=1.0).contains(r)), "{rate}");
+    }
     let gifs = std::fs::read_dir(run_dir.join("eval")).unwrap().count();
     assert_eq!(gifs, 3, "one GIF per evaluation");
     let tb = std::fs::read_dir(run_dir.join("tb")).unwrap().next().unwrap().unwrap().path();
@@ -126,6 +130,10 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     assert!(output.status.success(), "eval failed:\n{}", stderr(&output));
     assert!(String::from_utf8_lossy(&output.stdout).contains("success rate"));
     assert!(dir.path().join("eval/eval_episode_0.gif").is_file());
+    // With the training noise at the checkpoint's step (linear(1.0, 0.1, 1e5) at step 120).
+    let output = run(&["eval", run_dir.to_str().unwrap(), "--episodes", "1", "--noise", "train"]);
+    assert!(output.status.success(), "eval --noise failed:\n{}", stderr(&output));
+    assert!(String::from_utf8_lossy(&output.stdout).contains("at noise std 0.999"), "{}", String::from_utf8_lossy(&output.stdout));
 
     // Figures.
     let figures = dir.path().join("figures");

@@ -136,15 +136,22 @@ print(json.dumps(out))
 "#;
 
 /// A Python with `safetensors` and `numpy`: the system's `python3` if it has both, else a venv
-/// made for these tests under the target directory (`python3 -m venv` + `pip install`). `None`,
-/// with the reason printed, only when there is no `python3` at all; a venv or pip failure panics.
+/// made for these tests under the target directory (`python3 -m venv` + `pip install`). Without
+/// `python3` on PATH it panics naming the fix, unless `CDE_TESTS_WITHOUT_PYTHON=1` says Python is
+/// knowingly absent (then `None`, and the test says it skipped); a venv or pip failure panics.
 fn python_with_safetensors() -> Option<PathBuf> {
     let imports = |python: &Path| {
         Command::new(python).args(["-c", "import safetensors.numpy, numpy"]).output().is_ok_and(|o| o.status.success())
     };
-    if Command::new("python3").arg("--version").output().is_err() {
-        eprintln!("skipping the Python check: no python3 on PATH");
-        return None;
+    if let Err(err) = Command::new("python3").arg("--version").output() {
+        if std::env::var("CDE_TESTS_WITHOUT_PYTHON").as_deref() == Ok("1") {
+            println!("SKIPPED (CDE_TESTS_WITHOUT_PYTHON=1): the PyTorch-side checkpoint check needs python3");
+            return None;
+        }
+        panic!(
+            "the checkpoint's Python check needs python3 on PATH ({err}): install python3 and python3-venv \
+             (Debian: apt-get install python3 python3-venv), or set CDE_TESTS_WITHOUT_PYTHON=1 to skip it knowingly"
+        );
     }
     let system = PathBuf::from("python3");
     if imports(&system) {

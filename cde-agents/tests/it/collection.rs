@@ -2,7 +2,7 @@
 //! new observation o_{t+1} with the current networks, reused by the action on o_{t+1}, and added
 //! once to the TD target through the replay's n-step sum.
 
-use cde_agents::{Agent, DeviceKind, IntrinsicTiming, Method, burn_device, names};
+use cde_agents::{Agent, AgentConfig, BeforeFirstUpdate, DeviceKind, IntrinsicTiming, Method, burn_device, names};
 
 use crate::common::{random_batch, random_observation, small_config};
 
@@ -144,4 +144,38 @@ fn pixel_and_drnd_rewards_at_collection() {
     agent.update(&random_batch(&config, 8, 0), 100).unwrap();
     let reward = agent.collection_rewards(&obs, None, 1, 101).unwrap()[0];
     assert!(reward.is_finite() && reward > 0.0, "{reward}");
+}
+
+/// `intrinsic_before_first_update = zero` stores 0 until the first update and changes nothing
+/// else: the same seed with `paid` computes the same rewards (CDE's untrained decoder pays
+/// 0.5·ln 2 on an empty mask), and after one identical update both agree bit for bit, for every
+/// method that rewards at collection.
+#[test]
+fn the_seed_phase_option_changes_only_the_rewards_before_the_first_update() {
+    for method in [Method::Cde, Method::Rgbm, Method::RgbmDrnd] {
+        let mut agents: Vec<Agent> = [BeforeFirstUpdate::Paid, BeforeFirstUpdate::Zero]
+            .into_iter()
+            .map(|option| {
+                let config = AgentConfig { intrinsic_before_first_update: option, ..small_config(method) };
+                Agent::new(config, &device(), 7).unwrap()
+            })
+            .collect();
+        let config = agents[0].config().clone();
+        let (obs, masks) = random_observation(&config, 11);
+        let masks = method.uses_masks().then_some(masks);
+        let before: Vec<f32> =
+            agents.iter_mut().map(|agent| agent.collection_rewards(&obs, masks.as_deref(), 1, 0).unwrap()[0]).collect();
+        assert_eq!(before[1], 0.0, "{method}: zero before the first update");
+        if method == Method::Cde {
+            assert!(before[0] > 0.0, "{method}: the untrained decoder pays before the first update: {before:?}");
+        }
+        let batch = random_batch(&config, 4, 5);
+        for agent in &mut agents {
+            agent.update(&batch, 100).unwrap();
+        }
+        let after: Vec<f32> =
+            agents.iter_mut().map(|agent| agent.collection_rewards(&obs, masks.as_deref(), 1, 101).unwrap()[0]).collect();
+        assert_eq!(after[0].to_bits(), after[1].to_bits(), "{method}: identical once updates start: {after:?}");
+        assert!(after[0].is_finite());
+    }
 }
