@@ -23,6 +23,10 @@ deadline="$(date -d "${3:?DEADLINE}" +%s)"
 jobs="${4:-2}"
 mkdir -p "$runs"
 [ -x "$bin" ] || { echo "study: $bin is not an executable xtask binary" >&2; exit 1; }
+if [ "$deadline" -le "$(date +%s)" ]; then
+  echo "study: the deadline $(date -d "@$deadline") has passed; give a date too (e.g. \"2026-12-24 02:10\" or \"tomorrow 02:10\")" >&2
+  exit 1
+fi
 
 STEPS=30000
 COMMON=(--task microwave --masks gt --batch-size 64 --frames "$STEPS" run.eval_every_frames=5000
