@@ -5,19 +5,22 @@
 #
 # Environment:
 #   CDE_PY_VENV        the venv (default: $CARGO_TARGET_DIR/../venv-py, or target/venv-py)
-#   CDE_PY_TARGET_DIR  cargo target dir of the wheel build (default: $CARGO_TARGET_DIR/python, or
-#                      target/python): never the outer cargo's own, so this can run while another
-#                      cargo (e.g. the `cargo test` that started it) holds that one
+#   CDE_PY_TARGET_DIR  cargo target dir of the wheel build (default: the workspace's own,
+#                      $CARGO_TARGET_DIR or target/, so the wheel reuses every dependency the
+#                      workspace built with the same features: 211 s (its venv's pip installs
+#                      included) against 348 s in a dir of its own (venv ready), one after the
+#                      other on the 2-core machine. `cargo test` holds no lock
+#                      on it while tests run; another cargo building there makes this one wait)
 #   PYTHON             the interpreter that makes the venv (default: python3, >= 3.10)
 #   PYTEST_ARGS        extra pytest arguments (e.g. "-k vector -x")
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 if [ -n "${CARGO_TARGET_DIR:-}" ]; then
   venv_default="$CARGO_TARGET_DIR/../venv-py"
-  target_default="$CARGO_TARGET_DIR/python"
+  target_default="$CARGO_TARGET_DIR"
 else
   venv_default="$repo/target/venv-py"
-  target_default="$repo/target/python"
+  target_default="$repo/target"
 fi
 venv="${CDE_PY_VENV:-$venv_default}"
 target="${CDE_PY_TARGET_DIR:-$target_default}"

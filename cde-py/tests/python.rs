@@ -1,5 +1,6 @@
 //! The Python suite as part of `cargo test --workspace --release`: runs `scripts/test-python.sh`,
-//! which builds the `cde_rs` wheel with maturin (in a target dir of its own), installs it in a
+//! which builds the `cde_rs` wheel with maturin (in the workspace's target dir, reusing its
+//! dependencies), installs it in a
 //! venv and runs pytest on `cde-py/tests` (Gymnasium's `check_env` on every task, determinism,
 //! scripted solves, masks, the vector env against single envs).
 //!

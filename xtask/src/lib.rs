@@ -22,6 +22,7 @@ pub mod device;
 pub mod iou;
 pub mod plot;
 pub mod report;
+pub mod stats;
 pub mod sweep;
 mod tensorboard;
 pub mod train;

@@ -1,8 +1,11 @@
 //! `xtask plot`: success-rate curves (mean ± standard error across seeds), the same for any
 //! logged metric (`--metric train:cde/recons_loss`), and the paper's exploration heatmap
-//! (end-effector positions at 33 / 66 / 100 % of training).
+//! (end-effector positions at 33 / 66 / 100 % of training); and, after Agarwal et al. 2021 (see
+//! [`crate::stats`]), sample-efficiency curves (IQM across seeds with a 95 % stratified-bootstrap
+//! interval at each evaluation) and performance profiles (the fraction of runs whose final score
+//! exceeds tau, with a bootstrap band) for each score in [`SCORES`].
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -10,6 +13,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::csvlog;
+use crate::stats::{Bootstrap, Estimate};
 
 /// What identifies a curve: runs that differ only in their seed are averaged.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -115,28 +119,105 @@ impl Metric {
     }
 }
 
+/// The `eval.csv` columns a run is scored by: `success_rate`, the fraction of evaluation episodes
+/// that succeeded at some step, and `success_at_end_rate`, the fraction still in success at their
+/// last step (absent from logs written before it existed).
+pub const SCORES: [&str; 2] = ["success_rate", "success_at_end_rate"];
+
+/// A run's `eval.csv`, one row per evaluated frame, and the row that scores the run.
+///
+/// The row that scores a run is the end-of-run evaluation (`final` = 1), else the last row. Where
+/// the end-of-run evaluation shares its frame with a scheduled one, its row (more episodes)
+/// stands for that frame in curves too, so no run counts twice at one frame.
+#[derive(Clone, Debug)]
+pub struct EvalLog {
+    path: PathBuf,
+    header: Vec<String>,
+    /// Rows in frame order, one per frame.
+    rows: Vec<Vec<f64>>,
+    /// The row that scores the run.
+    score: Option<Vec<f64>>,
+}
+
+impl EvalLog {
+    /// Reads `RUN_DIR/eval.csv`.
+    pub fn read(run_dir: &Path) -> Result<EvalLog> {
+        let path = run_dir.join("eval.csv");
+        let (header, rows) = csvlog::read(&path)?;
+        let frame = header.iter().position(|h| h == "frame").with_context(|| format!("{} has no frame column", path.display()))?;
+        let final_column = header.iter().position(|h| h == "final");
+        let is_final = |row: &[f64]| final_column.is_some_and(|i| row.get(i) == Some(&1.0));
+        let mut by_frame: BTreeMap<u64, usize> = BTreeMap::new();
+        for (index, row) in rows.iter().enumerate() {
+            let Some(&at) = row.get(frame).filter(|f| f.is_finite()) else { continue };
+            let kept = by_frame.entry(at as u64).or_insert(index);
+            if !is_final(&rows[*kept]) || is_final(row) {
+                *kept = index;
+            }
+        }
+        let score_row = rows.iter().rposition(|row| is_final(row)).or_else(|| by_frame.values().next_back().copied());
+        let score = score_row.map(|i| rows[i].clone());
+        let rows = by_frame.values().map(|&i| rows[i].clone()).collect();
+        Ok(EvalLog { path, header, rows, score })
+    }
+
+    /// `(frame, value)` of `column` at each evaluated frame that has a value; `None` if the log
+    /// has no such column.
+    pub fn series(&self, column: &str) -> Option<Vec<(f64, f64)>> {
+        let frames = csvlog::column(&self.header, &self.rows, "frame")?;
+        let values = csvlog::column(&self.header, &self.rows, column)?;
+        Some(frames.into_iter().zip(values).filter(|(_, v)| v.is_finite()).collect())
+    }
+
+    /// The run's score in `column`: its value in the row that scores the run, if it has one.
+    pub fn score(&self, column: &str) -> Option<f64> {
+        let index = self.header.iter().position(|h| h == column)?;
+        self.score.as_ref()?.get(index).copied().filter(|v| v.is_finite())
+    }
+
+    /// Whether the run's score is an end-of-run evaluation (`final` = 1) rather than its last
+    /// scheduled one.
+    pub fn has_final(&self) -> bool {
+        let Some(index) = self.header.iter().position(|h| h == "final") else { return false };
+        self.score.as_ref().and_then(|row| row.get(index)) == Some(&1.0)
+    }
+
+    fn missing_column(&self, column: &str) -> String {
+        format!("{} has no `{column}` column; it has: {}", self.path.display(), self.header.join(", "))
+    }
+}
+
 /// Reads `metric` from every run and averages it across the runs of each key, after a trailing
 /// mean over `smooth` logged points per run (1 = raw). Empty cells (a metric not logged yet, such
 /// as the losses before the first update) are skipped, and so is a run that does not log the
 /// metric at all (an RGB run has no `cde/recons_loss`), with a warning; it is an error only when
-/// no run logs it.
+/// no run logs it. An `eval.csv` contributes one value per frame ([`EvalLog`]).
 pub fn curves(run_dirs: &[PathBuf], metric: &Metric, smooth: usize) -> Result<BTreeMap<RunKey, Curve>> {
     let mut by_key: BTreeMap<RunKey, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
     let mut missing = None;
     for run in run_dirs {
         let key = RunKey::of_run(run)?;
-        let path = run.join(metric.file);
-        let (header, rows) = csvlog::read(&path)?;
-        let frames = csvlog::column(&header, &rows, "frame").with_context(|| format!("{} has no frame column", path.display()))?;
-        let Some(values) = csvlog::column(&header, &rows, &metric.column) else {
-            let message = format!("{} has no `{}` column; it has: {}", path.display(), metric.column, header.join(", "));
-            if run_dirs.len() > 1 {
-                eprintln!("warning: {message}; that run is left out of the figure");
-            }
-            missing.get_or_insert(message);
-            continue;
+        let logged = if metric.file == "eval.csv" {
+            let log = EvalLog::read(run)?;
+            log.series(&metric.column).ok_or_else(|| log.missing_column(&metric.column))
+        } else {
+            let path = run.join(metric.file);
+            let (header, rows) = csvlog::read(&path)?;
+            let frames = csvlog::column(&header, &rows, "frame").with_context(|| format!("{} has no frame column", path.display()))?;
+            csvlog::column(&header, &rows, &metric.column)
+                .map(|values| frames.into_iter().zip(values).filter(|(_, v)| v.is_finite()).collect())
+                .ok_or_else(|| format!("{} has no `{}` column; it has: {}", path.display(), metric.column, header.join(", ")))
         };
-        let logged: Vec<(f64, f64)> = frames.into_iter().zip(values).filter(|(_, v)| v.is_finite()).collect();
+        let logged: Vec<(f64, f64)> = match logged {
+            Ok(logged) => logged,
+            Err(message) => {
+                if run_dirs.len() > 1 {
+                    eprintln!("warning: {message}; that run is left out of the figure");
+                }
+                missing.get_or_insert(message);
+                continue;
+            }
+        };
         let points = by_key.entry(key).or_default();
         for (index, (frame, _)) in logged.iter().enumerate() {
             let window = &logged[(index + 1).saturating_sub(smooth.max(1))..=index];
@@ -178,17 +259,15 @@ pub fn plot_curves(curves: &BTreeMap<RunKey, Curve>, metric: &Metric, out_stem: 
     if curves.is_empty() {
         bail!("no runs to plot");
     }
-    let png = out_stem.with_extension("png");
-    let svg = out_stem.with_extension("svg");
-    let tasks: Vec<String> = {
-        let mut t: Vec<String> = curves.keys().map(|k| k.task.clone()).collect();
-        t.dedup();
-        t
+    let y_desc = if *metric == Metric::success() { "success rate".to_owned() } else { metric.column.replace('_', " ") };
+    let panels = panels(curves, |curve| curve.iter().map(|p| (p.0, p.1, p.1 - p.2, p.1 + p.2)).collect());
+    let axes = Axes {
+        title: format!("{y_desc}: mean ± standard error across seeds"),
+        x_desc: "frames".to_owned(),
+        y_desc,
+        y_range: y_range(curves, metric),
     };
-    let size = (480 * tasks.len() as u32, 380);
-    draw_curves(BitMapBackend::new(&png, size).into_drawing_area(), curves, metric, &tasks)?;
-    draw_curves(SVGBackend::new(&svg, size).into_drawing_area(), curves, metric, &tasks)?;
-    Ok(vec![png, svg])
+    draw_figure(&panels, &axes, out_stem)
 }
 
 fn y_range(curves: &BTreeMap<RunKey, Curve>, metric: &Metric) -> (f64, f64) {
@@ -206,45 +285,292 @@ fn y_range(curves: &BTreeMap<RunKey, Curve>, metric: &Metric) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-fn draw_curves<DB: DrawingBackend>(
-    root: DrawingArea<DB, Shift>,
-    curves: &BTreeMap<RunKey, Curve>,
-    metric: &Metric,
-    tasks: &[String],
-) -> Result<()>
+/// Thresholds of a performance profile: tau = 0, 0.01, ..., 1 ([`crate::stats::thresholds`]).
+pub const PROFILE_THRESHOLDS: usize = 101;
+
+/// The task of the panel that aggregates every task, stratified by task.
+pub const ALL_TASKS: &str = "all tasks";
+
+/// A sample-efficiency curve: at each evaluated frame, the IQM across runs with its 95 %
+/// interval, and how many runs it pools.
+pub type IqmCurve = Vec<(f64, Estimate, usize)>;
+
+/// A performance profile: at each threshold tau, the fraction of runs whose score exceeds it,
+/// with its 95 % band.
+pub type Profile = Vec<(f64, Estimate)>;
+
+/// The runs of each key, each as its [`EvalLog`].
+fn eval_logs(run_dirs: &[PathBuf]) -> Result<BTreeMap<RunKey, Vec<EvalLog>>> {
+    let mut logs: BTreeMap<RunKey, Vec<EvalLog>> = BTreeMap::new();
+    for run in run_dirs {
+        logs.entry(RunKey::of_run(run)?).or_default().push(EvalLog::read(run)?);
+    }
+    Ok(logs)
+}
+
+/// Groups per-task values by the key without its task (task [`ALL_TASKS`]), keeping only the
+/// groups that have every task of the figure; empty unless there are several tasks.
+fn across_tasks<V>(per_task: &BTreeMap<RunKey, V>) -> BTreeMap<RunKey, Vec<&V>> {
+    let tasks: BTreeSet<&str> = per_task.keys().map(|k| k.task.as_str()).collect();
+    let mut groups: BTreeMap<RunKey, Vec<&V>> = BTreeMap::new();
+    if tasks.len() < 2 {
+        return groups;
+    }
+    for (key, values) in per_task {
+        groups.entry(RunKey { task: ALL_TASKS.to_owned(), ..key.clone() }).or_default().push(values);
+    }
+    groups.retain(|_, values| values.len() == tasks.len());
+    groups
+}
+
+/// Sample-efficiency curves of `column` (a rate of `eval.csv`, one of [`SCORES`]): per key,
+/// the IQM across seeds at each frame with its 95 % bootstrap interval; with several tasks, also
+/// one curve per method across tasks (key task [`ALL_TASKS`]): the IQM of every task's runs
+/// pooled, resampled within each task, at the frames every task evaluated. Runs without the
+/// column are left out; no run with it gives an empty map.
+pub fn iqm_curves(run_dirs: &[PathBuf], column: &str, bootstrap: &Bootstrap) -> Result<BTreeMap<RunKey, IqmCurve>> {
+    let mut per_task: BTreeMap<RunKey, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    for (key, logs) in eval_logs(run_dirs)? {
+        for series in logs.iter().filter_map(|log| log.series(column)) {
+            for (frame, value) in series {
+                per_task.entry(key.clone()).or_default().entry(frame as u64).or_default().push(value);
+            }
+        }
+    }
+    let mut curves: BTreeMap<RunKey, IqmCurve> = per_task
+        .iter()
+        .map(|(key, frames)| {
+            let curve = frames.iter().map(|(&frame, runs)| (frame as f64, bootstrap.iqm(std::slice::from_ref(runs)), runs.len())).collect();
+            (key.clone(), curve)
+        })
+        .collect();
+    for (key, tasks) in across_tasks(&per_task) {
+        let frames: BTreeSet<u64> = tasks.iter().flat_map(|frames| frames.keys().copied()).collect();
+        let curve = frames
+            .into_iter()
+            .filter_map(|frame| {
+                let strata: Option<Vec<Vec<f64>>> = tasks.iter().map(|frames| frames.get(&frame).cloned()).collect();
+                let strata = strata?;
+                Some((frame as f64, bootstrap.iqm(&strata), strata.iter().map(Vec::len).sum()))
+            })
+            .collect();
+        curves.insert(key, curve);
+    }
+    Ok(curves)
+}
+
+/// Performance profiles of `column`'s run scores ([`EvalLog::score`]) at thresholds `taus`, per
+/// key and, with several tasks, per method across tasks (every task's runs pooled, bands from the
+/// bootstrap within each task). Runs without a score are left out.
+pub fn performance_profiles(run_dirs: &[PathBuf], column: &str, taus: &[f64], bootstrap: &Bootstrap) -> Result<BTreeMap<RunKey, Profile>> {
+    let per_task: BTreeMap<RunKey, Vec<f64>> = eval_logs(run_dirs)?
+        .into_iter()
+        .map(|(key, logs)| (key, logs.iter().filter_map(|log| log.score(column)).collect::<Vec<f64>>()))
+        .filter(|(_, scores)| !scores.is_empty())
+        .collect();
+    let profile = |strata: &[Vec<f64>]| -> Profile { taus.iter().copied().zip(bootstrap.performance_profile(strata, taus)).collect() };
+    let mut profiles: BTreeMap<RunKey, Profile> = per_task.iter().map(|(key, scores)| (key.clone(), profile(std::slice::from_ref(scores)))).collect();
+    for (key, tasks) in across_tasks(&per_task) {
+        let strata: Vec<Vec<f64>> = tasks.into_iter().cloned().collect();
+        profiles.insert(key, profile(&strata));
+    }
+    Ok(profiles)
+}
+
+/// The sample-efficiency figure of `column`: one panel per task (and one across tasks), the IQM
+/// across seeds of each method with its 95 % band.
+pub fn plot_iqm_curves(curves: &BTreeMap<RunKey, IqmCurve>, column: &str, bootstrap: &Bootstrap, out_stem: &Path) -> Result<Vec<PathBuf>> {
+    if curves.is_empty() {
+        bail!("no runs log `{column}`");
+    }
+    let panels = panels(curves, |curve| curve.iter().map(|(frame, e, _)| (*frame, e.point, e.lo, e.hi)).collect());
+    let axes = Axes {
+        title: format!(
+            "{column}: IQM across seeds, {:.0} % stratified-bootstrap interval ({} reps)",
+            bootstrap.confidence * 100.0,
+            bootstrap.reps
+        ),
+        x_desc: "frames".to_owned(),
+        y_desc: format!("IQM {}", column.replace('_', " ")),
+        y_range: (0.0, 1.0),
+    };
+    draw_figure(&panels, &axes, out_stem)
+}
+
+/// The performance-profile figure of `column`: one panel per task (and one across tasks), the
+/// fraction of runs whose final score exceeds tau, with its 95 % band.
+pub fn plot_profiles(profiles: &BTreeMap<RunKey, Profile>, column: &str, bootstrap: &Bootstrap, out_stem: &Path) -> Result<Vec<PathBuf>> {
+    if profiles.is_empty() {
+        bail!("no run has a score in `{column}`");
+    }
+    let panels = panels(profiles, |profile| profile.iter().map(|(tau, e)| (*tau, e.point, e.lo, e.hi)).collect());
+    let axes = Axes {
+        title: format!(
+            "{column}: performance profile of final scores, {:.0} % bootstrap band ({} reps)",
+            bootstrap.confidence * 100.0,
+            bootstrap.reps
+        ),
+        x_desc: format!("tau ({} threshold)", column.replace('_', " ")),
+        y_desc: "fraction of runs with score > tau".to_owned(),
+        y_range: (0.0, 1.0),
+    };
+    draw_figure(&panels, &axes, out_stem)
+}
+
+/// One line of a figure: its legend label and `(x, y, band low, band high)` per point.
+struct Line {
+    label: String,
+    points: Vec<(f64, f64, f64, f64)>,
+}
+
+/// One panel: a task's lines.
+struct Panel {
+    title: String,
+    lines: Vec<Line>,
+}
+
+/// What a figure's panels share.
+struct Axes {
+    title: String,
+    x_desc: String,
+    y_desc: String,
+    y_range: (f64, f64),
+}
+
+/// Panels by task, in the paper's task order, [`ALL_TASKS`] last.
+fn panels<V>(by_key: &BTreeMap<RunKey, V>, points: impl Fn(&V) -> Vec<(f64, f64, f64, f64)>) -> Vec<Panel> {
+    let order = cde_core::TaskSpec::ids();
+    let mut tasks: Vec<&str> = by_key.keys().map(|k| k.task.as_str()).collect::<BTreeSet<_>>().into_iter().collect();
+    tasks.sort_by_key(|t| order.iter().position(|o| o == t).unwrap_or(usize::MAX));
+    tasks
+        .into_iter()
+        .map(|task| Panel {
+            title: task.to_owned(),
+            lines: by_key.iter().filter(|(k, _)| k.task == task).map(|(k, v)| Line { label: k.label(), points: points(v) }).collect(),
+        })
+        .collect()
+}
+
+/// A tick label without float noise: `0`, `0.25`, `20k`, `2.5k`, `1.25M`, `5e-4`.
+pub fn tick_label(value: f64) -> String {
+    let trim = |text: String| if text.contains('.') { text.trim_end_matches('0').trim_end_matches('.').to_owned() } else { text };
+    let magnitude = value.abs();
+    if magnitude >= 1e6 {
+        format!("{}M", trim(format!("{:.2}", value / 1e6)))
+    } else if magnitude >= 1e3 {
+        format!("{}k", trim(format!("{:.1}", value / 1e3)))
+    } else if magnitude >= 1e-2 {
+        trim(format!("{value:.4}"))
+    } else if magnitude > 1e-12 {
+        let text = format!("{value:.1e}");
+        let (mantissa, exponent) = text.split_once('e').expect("{:e} writes an exponent");
+        format!("{}e{exponent}", trim(mantissa.to_owned()))
+    } else {
+        "0".to_owned()
+    }
+}
+
+/// The colour of the `index`-th legend entry: Tableau 10 (matplotlib's default cycle, which
+/// readers of RL figures know, and whose colours stay apart on white), then plotters' Palette99.
+fn line_color(index: usize) -> RGBAColor {
+    const TABLEAU_10: [(u8, u8, u8); 10] = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+        (188, 189, 34),
+        (23, 190, 207),
+    ];
+    match TABLEAU_10.get(index) {
+        Some(&(r, g, b)) => RGBColor(r, g, b).to_rgba(),
+        None => Palette99::pick(index - TABLEAU_10.len()).to_rgba(),
+    }
+}
+
+/// Pixels of one panel, and of the figure's title strip.
+const PANEL_SIZE: (u32, u32) = (500, 400);
+const TITLE_HEIGHT: u32 = 36;
+
+/// Draws `panels` side by side with one legend to their right, into `OUT_STEM.png` and `.svg`.
+fn draw_figure(panels: &[Panel], axes: &Axes, out_stem: &Path) -> Result<Vec<PathBuf>> {
+    let labels: Vec<String> = panels.iter().flat_map(|p| p.lines.iter().map(|l| l.label.clone())).collect::<BTreeSet<_>>().into_iter().collect();
+    // About 8 px per character of 15 px sans-serif, plus the swatch.
+    let legend_width = 60 + 8 * labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32;
+    let legend_height = 50 + 24 * labels.len() as u32;
+    // The title (18 px, about 9 px per character) must fit too, over one narrow panel.
+    let width = (PANEL_SIZE.0 * panels.len() as u32 + legend_width).max(40 + 9 * axes.title.chars().count() as u32);
+    let size = (width, (PANEL_SIZE.1 + TITLE_HEIGHT).max(legend_height + TITLE_HEIGHT));
+    let png = out_stem.with_extension("png");
+    let svg = out_stem.with_extension("svg");
+    draw_panels(BitMapBackend::new(&png, size).into_drawing_area(), panels, axes, &labels)?;
+    draw_panels(SVGBackend::new(&svg, size).into_drawing_area(), panels, axes, &labels)?;
+    Ok(vec![png, svg])
+}
+
+fn draw_panels<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, panels: &[Panel], axes: &Axes, labels: &[String]) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing: {e}");
     root.fill(&WHITE).map_err(err)?;
-    let (y_lo, y_hi) = y_range(curves, metric);
-    let y_desc = if *metric == Metric::success() { "success rate".to_owned() } else { metric.column.replace('_', " ") };
-    let panels = root.split_evenly((1, tasks.len()));
-    for (panel, task) in panels.iter().zip(tasks) {
-        let max_frame = curves.iter().filter(|(k, _)| &k.task == task).flat_map(|(_, c)| c.iter().map(|p| p.0)).fold(1.0, f64::max);
-        let mut chart = ChartBuilder::on(panel)
-            .caption(task, ("sans-serif", 22))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0.0..max_frame, y_lo..y_hi)
+    let (header, body) = root.split_vertically(TITLE_HEIGHT);
+    header.titled(&axes.title, ("sans-serif", 18)).map_err(err)?;
+    let (plots, legend) = body.split_horizontally(PANEL_SIZE.0 * panels.len() as u32);
+    let color = |label: &str| line_color(labels.iter().position(|l| l == label).unwrap_or(0));
+    let (y_lo, y_hi) = axes.y_range;
+    for (area, panel) in plots.split_evenly((1, panels.len())).iter().zip(panels) {
+        let x_hi = panel.lines.iter().flat_map(|l| l.points.iter().map(|p| p.0)).fold(f64::MIN_POSITIVE, f64::max);
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, ("sans-serif", 20))
+            .margin_top(4)
+            .margin_left(8)
+            // Room for the last frame label ("300k") centred on the right edge.
+            .margin_right(28)
+            .margin_bottom(8)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_hi, y_lo..y_hi)
             .map_err(err)?;
-        chart.configure_mesh().x_desc("frames").y_desc(y_desc.as_str()).draw().map_err(err)?;
-        for (index, (key, curve)) in curves.iter().filter(|(k, _)| &k.task == task).enumerate() {
-            let color = Palette99::pick(index).to_rgba();
-            let band: Vec<(f64, f64)> = curve
+        chart
+            .configure_mesh()
+            .x_labels(6)
+            .y_labels(6)
+            .x_label_formatter(&|x| tick_label(*x))
+            .y_label_formatter(&|y| tick_label(*y))
+            .x_desc(axes.x_desc.as_str())
+            .y_desc(axes.y_desc.as_str())
+            .label_style(("sans-serif", 14))
+            .axis_desc_style(("sans-serif", 15))
+            .light_line_style(WHITE)
+            .bold_line_style(BLACK.mix(0.1))
+            .draw()
+            .map_err(err)?;
+        for line in &panel.lines {
+            let color = color(&line.label);
+            let band: Vec<(f64, f64)> = line
+                .points
                 .iter()
-                .map(|p| (p.0, (p.1 + p.2).min(y_hi)))
-                .chain(curve.iter().rev().map(|p| (p.0, (p.1 - p.2).max(y_lo))))
+                .map(|p| (p.0, p.3.min(y_hi)))
+                .chain(line.points.iter().rev().map(|p| (p.0, p.2.max(y_lo))))
                 .collect();
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled()))).map_err(err)?;
-            chart
-                .draw_series(LineSeries::new(curve.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
-                .map_err(err)?
-                .label(key.label())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            chart.draw_series(LineSeries::new(line.points.iter().map(|p| (p.0, p.1)), color.stroke_width(2))).map_err(err)?;
+            if line.points.len() == 1 {
+                // A single evaluation is a dot, not an invisible line.
+                chart.draw_series(line.points.iter().map(|p| Circle::new((p.0, p.1), 4, color.filled()))).map_err(err)?;
+            }
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(err)?;
+    }
+    legend.draw(&Text::new("method (masks)", (12, 30), ("sans-serif", 15).into_font().color(&BLACK.mix(0.7)))).map_err(err)?;
+    for (index, label) in labels.iter().enumerate() {
+        let y = 62 + 24 * index as i32;
+        let color = color(label);
+        legend.draw(&PathElement::new(vec![(12, y), (40, y)], color.stroke_width(3))).map_err(err)?;
+        legend.draw(&Text::new(label.clone(), (48, y - 8), ("sans-serif", 15))).map_err(err)?;
     }
     root.present().map_err(err)?;
     Ok(())
@@ -440,6 +766,105 @@ mod tests {
         std::fs::write(other.join("train.csv"), "frame,episode_reward\n100,2\n").unwrap();
         let both = curves(&[run.clone(), other], &metric, 1).unwrap();
         assert_eq!(both.values().map(Vec::len).sum::<usize>(), 2, "only the run that logs it");
+    }
+
+    /// A run of `method` on `task` whose eval.csv is `csv`.
+    fn run_with_eval(dir: &Path, task: &str, method: &str, seed: u64, csv: &str) -> PathBuf {
+        let run = dir.join(format!("{task}__{method}__gt__{seed}"));
+        std::fs::create_dir_all(&run).unwrap();
+        let config = format!("[run]\ntask = \"{task}\"\nmask_source = \"gt\"\n[agent]\nmethod = \"{method}\"\n");
+        std::fs::write(run.join("config.toml"), config).unwrap();
+        std::fs::write(run.join("eval.csv"), csv).unwrap();
+        run
+    }
+
+    #[test]
+    fn tick_labels_are_integers_or_thousands() {
+        let values = [0.0, 20_000.0, 2_500.0, 300_000.0, 1_000_000.0, 1_250_000.0, 0.25, 0.1 + 0.2, -0.0, 12.0, 5e-4, 1.5e-3, -0.05];
+        let labels: Vec<String> = values.map(tick_label).into();
+        assert_eq!(labels, ["0", "20k", "2.5k", "300k", "1M", "1.25M", "0.25", "0.3", "0", "12", "5e-4", "1.5e-3", "-0.05"]);
+    }
+
+    #[test]
+    fn a_run_is_scored_by_its_final_evaluation_else_its_last() {
+        let dir = tempfile::tempdir().unwrap();
+        // The end-of-run evaluation shares frame 20000 with a scheduled one and stands for it.
+        let new = run_with_eval(
+            dir.path(),
+            "knob",
+            "cde",
+            0,
+            "frame,success_rate,success_at_end_rate,final\n10000,0.2,0.1,0\n20000,0.4,0.3,0\n20000,0.6,,1\n",
+        );
+        let log = EvalLog::read(&new).unwrap();
+        assert_eq!(log.score("success_rate"), Some(0.6));
+        assert_eq!(log.score("success_at_end_rate"), None, "an empty cell is no score, not 0");
+        assert!(log.has_final());
+        assert_eq!(log.series("success_rate").unwrap(), [(10000.0, 0.2), (20000.0, 0.6)]);
+        assert_eq!(log.series("success_at_end_rate").unwrap(), [(10000.0, 0.1)]);
+        // A log from before the final evaluation and the end-of-episode success: its last row.
+        let old = run_with_eval(dir.path(), "knob", "cde", 1, "frame,success_rate\n10000,0.2\n20000,0.5\n");
+        let log = EvalLog::read(&old).unwrap();
+        assert_eq!((log.score("success_rate"), log.score("success_at_end_rate"), log.has_final()), (Some(0.5), None, false));
+        assert!(log.series("success_at_end_rate").is_none());
+        // The mean ± s.e. curve counts each run once per frame: (0.6 + 0.5) / 2 at 20000.
+        let curve = success_curves(&[new, old]).unwrap().into_values().next().unwrap();
+        assert_eq!(curve.iter().map(|p| p.3).collect::<Vec<_>>(), [2, 2]);
+        assert!((curve[1].1 - 0.55).abs() < 1e-12);
+    }
+
+    #[test]
+    fn iqm_curves_and_profiles_equal_hand_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut runs = Vec::new();
+        // Microwave's four seeds end at (0.2, 0.4, 0.6, 1.0), knob's at (0, 0, 0.5, 0.5); only
+        // microwave's logs have success_at_end_rate.
+        for (seed, (microwave, knob)) in [(0.2, 0.0), (0.4, 0.0), (0.6, 0.5), (1.0, 0.5)].into_iter().enumerate() {
+            let csv = format!("frame,success_rate,success_at_end_rate\n10000,0,0\n20000,{microwave},{}\n", microwave / 2.0);
+            runs.push(run_with_eval(dir.path(), "microwave", "cde", seed as u64, &csv));
+            runs.push(run_with_eval(dir.path(), "knob", "cde", seed as u64, &format!("frame,success_rate\n10000,0\n20000,{knob}\n")));
+        }
+        // A method on microwave alone gets its own panel line but no across-tasks line.
+        runs.push(run_with_eval(dir.path(), "microwave", "rgb", 0, "frame,success_rate\n10000,0\n20000,0.3\n"));
+        let bootstrap = Bootstrap::default();
+        let curves = iqm_curves(&runs, "success_rate", &bootstrap).unwrap();
+        let key = |task: &str, method: &str| RunKey { task: task.into(), method: method.into(), masks: "gt".into(), dense: false };
+        assert_eq!(curves.len(), 4, "{:?}", curves.keys().collect::<Vec<_>>());
+        assert!(!curves.contains_key(&key(ALL_TASKS, "rgb")));
+        // Microwave at 20000: sorted (.2, .4, .6, 1), cut 1 each end: (.4 + .6) / 2 = 0.5.
+        let (frame, estimate, runs_at) = curves[&key("microwave", "cde")][1];
+        assert_eq!((frame, runs_at), (20000.0, 4));
+        assert!((estimate.point - 0.5).abs() < 1e-12 && estimate.lo <= 0.5 && 0.5 <= estimate.hi, "{estimate:?}");
+        // Across tasks at 20000: pooled (0, 0, .2, .4, .5, .5, .6, 1), cut 2 each end:
+        // (.2 + .4 + .5 + .5) / 4 = 0.4, over 8 runs.
+        let (_, estimate, runs_at) = curves[&key(ALL_TASKS, "cde")][1];
+        assert!((estimate.point - 0.4).abs() < 1e-12 && runs_at == 8, "{estimate:?}");
+        // At 10000 every run has 0: a zero-width interval.
+        assert_eq!(curves[&key(ALL_TASKS, "cde")][0].1, Estimate { point: 0.0, lo: 0.0, hi: 0.0 });
+        // success_at_end_rate: microwave only, so no across-tasks curve; halves: IQM 0.25.
+        let at_end = iqm_curves(&runs, "success_at_end_rate", &bootstrap).unwrap();
+        assert_eq!(at_end.keys().cloned().collect::<Vec<_>>(), [key("microwave", "cde")]);
+        assert!((at_end[&key("microwave", "cde")][1].1.point - 0.25).abs() < 1e-12);
+
+        let taus = [0.0, 0.5, 1.0];
+        let profiles = performance_profiles(&runs, "success_rate", &taus, &bootstrap).unwrap();
+        let points = |key: &RunKey| profiles[key].iter().map(|(_, e)| e.point).collect::<Vec<_>>();
+        // Microwave's finals above 0 / 0.5 / 1: 4, 2, 0 of 4; knob's: 2, 0, 0; pooled: 6, 2, 0 of 8.
+        assert_eq!(points(&key("microwave", "cde")), [1.0, 0.5, 0.0]);
+        assert_eq!(points(&key("knob", "cde")), [0.5, 0.0, 0.0]);
+        assert_eq!(points(&key(ALL_TASKS, "cde")), [0.75, 0.25, 0.0]);
+        for (_, estimate) in &profiles[&key(ALL_TASKS, "cde")] {
+            assert!(estimate.lo <= estimate.point && estimate.point <= estimate.hi, "{estimate:?}");
+        }
+
+        let written = [
+            plot_iqm_curves(&curves, "success_rate", &bootstrap, &dir.path().join("iqm")).unwrap(),
+            plot_profiles(&profiles, "success_rate", &bootstrap, &dir.path().join("profile")).unwrap(),
+        ];
+        for file in written.iter().flatten() {
+            assert!(std::fs::metadata(file).unwrap().len() > 1000, "{} is nearly empty", file.display());
+        }
+        assert!(plot_iqm_curves(&BTreeMap::new(), "success_at_end_rate", &bootstrap, &dir.path().join("none")).is_err());
     }
 
     #[test]
