@@ -701,6 +701,18 @@ pub fn plot_heatmap(
     Ok(())
 }
 
+/// A run directory of `method` on `task` (ground-truth masks) whose eval.csv is `csv`, for the
+/// tests of this module and of `report`.
+#[cfg(test)]
+pub(crate) fn run_with_eval(dir: &Path, task: &str, method: &str, seed: u64, csv: &str) -> PathBuf {
+    let run = dir.join(format!("{task}__{method}__gt__{seed}"));
+    std::fs::create_dir_all(&run).unwrap();
+    let config = format!("[run]\ntask = \"{task}\"\nmask_source = \"gt\"\n[agent]\nmethod = \"{method}\"\n");
+    std::fs::write(run.join("config.toml"), config).unwrap();
+    std::fs::write(run.join("eval.csv"), csv).unwrap();
+    run
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -766,16 +778,6 @@ mod tests {
         std::fs::write(other.join("train.csv"), "frame,episode_reward\n100,2\n").unwrap();
         let both = curves(&[run.clone(), other], &metric, 1).unwrap();
         assert_eq!(both.values().map(Vec::len).sum::<usize>(), 2, "only the run that logs it");
-    }
-
-    /// A run of `method` on `task` whose eval.csv is `csv`.
-    fn run_with_eval(dir: &Path, task: &str, method: &str, seed: u64, csv: &str) -> PathBuf {
-        let run = dir.join(format!("{task}__{method}__gt__{seed}"));
-        std::fs::create_dir_all(&run).unwrap();
-        let config = format!("[run]\ntask = \"{task}\"\nmask_source = \"gt\"\n[agent]\nmethod = \"{method}\"\n");
-        std::fs::write(run.join("config.toml"), config).unwrap();
-        std::fs::write(run.join("eval.csv"), csv).unwrap();
-        run
     }
 
     #[test]

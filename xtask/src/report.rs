@@ -361,6 +361,7 @@ pub fn report(sweep_dir: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plot::run_with_eval as run_dir;
     use crate::sweep::Grid;
 
     #[test]
@@ -402,15 +403,6 @@ mod tests {
         assert!(!markdown.contains("| gt | rgb |"), "{markdown}");
     }
 
-    /// A run directory of `method` on `task` whose eval.csv is `csv`.
-    fn run_dir(dir: &Path, task: &str, method: &str, seed: u64, csv: &str) -> PathBuf {
-        let run = dir.join(format!("{task}__{method}__gt__{seed}"));
-        std::fs::create_dir_all(&run).unwrap();
-        let config = format!("[run]\ntask = \"{task}\"\nmask_source = \"gt\"\n[agent]\nmethod = \"{method}\"\n");
-        std::fs::write(run.join("config.toml"), config).unwrap();
-        std::fs::write(run.join("eval.csv"), csv).unwrap();
-        run
-    }
 
     #[test]
     fn run_dirs_get_iqm_mean_and_improvement_with_intervals() {
