@@ -98,7 +98,7 @@ impl std::fmt::Debug for Agent {
     }
 }
 
-fn upload<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+pub(crate) fn upload<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
     Tensor::from_data(TensorData::new(values, shape), device)
 }
 
@@ -118,6 +118,92 @@ fn newest_frame_masks(masks: &[u8], count: usize, frame_stack: usize, per_frame:
         out.extend_from_slice(&sample[(frame_stack - 1) * per_frame..]);
     }
     out
+}
+
+/// The networks acting needs, drawn in the order [`Agent::new`] draws them (encoder, concept head,
+/// mask decoder, actor; the critic comes next), with the sizes the critic shares. The one place
+/// they are built, for the agent and for [`crate::Policy`].
+pub(crate) struct ActingNetworks {
+    pub(crate) encoder: Encoder,
+    pub(crate) concept: Option<ConceptModel>,
+    pub(crate) actor: Actor,
+    pub(crate) heads: HeadConfig,
+}
+
+impl ActingNetworks {
+    /// The networks of a validated `config`, drawn from `init` on its device.
+    pub(crate) fn init(config: &AgentConfig, init: &mut LayerInit) -> ActingNetworks {
+        let components = config.method.components();
+        let sizes = encoder_sizes(config.image_size).expect("validated image size");
+        let repr_dim = config.repr_dim();
+        let encoder =
+            EncoderConfig { input_channels: config.input_channels(), num_filters: config.num_filters }.init(init);
+        let concept = components.positive_embedding.then(|| {
+            let head = ConceptHeadConfig {
+                repr_dim,
+                num_concepts: config.num_concepts,
+                embedding_dim: config.cde.embedding_dim,
+                negative_embedding: components.negative_embedding,
+                kind: config.cde.head,
+                trunk_dim: config.feature_dim,
+            }
+            .init(init);
+            let decoder = MaskDecoderConfig {
+                embedding_dim: config.cde.embedding_dim,
+                num_filters: config.num_filters,
+                encoder_sizes: sizes,
+            }
+            .init(init);
+            ConceptModel { head, decoder }
+        });
+        let (trunk_dim, concept_dim) = match (components.positive_embedding, config.cde.input) {
+            (false, _) => (Some(config.feature_dim), 0),
+            (true, ConceptInput::Concept) => (None, config.concept_dim()),
+            (true, ConceptInput::TrunkAndConcept) => (Some(config.feature_dim), config.concept_dim()),
+        };
+        let heads = HeadConfig {
+            repr_dim,
+            trunk_dim,
+            concept_dim,
+            hidden_dim: config.hidden_dim,
+            action_dim: config.action_dim,
+        };
+        let actor = heads.init_actor(init);
+        ActingNetworks { encoder, concept, actor, heads }
+    }
+}
+
+/// The encoder's input for `count` observations: RGB as f32, and for RGBM each frame's masks
+/// after its RGB channels, scaled to 0/255 so `/255 - 0.5` treats them like pixels.
+pub(crate) fn network_input(config: &AgentConfig, frames: &[u8], masks: Option<&[u8]>, count: usize) -> Vec<f32> {
+    if !config.method.components().mask_input {
+        return to_f32(frames);
+    }
+    let masks = masks.expect("RGBM input needs masks (checked by the caller)");
+    let plane = config.image_size * config.image_size;
+    let (k, c) = (config.frame_stack, config.num_concepts);
+    let mut out = Vec::with_capacity(count * k * (3 + c) * plane);
+    for n in 0..count {
+        for f in 0..k {
+            let rgb = &frames[(n * 3 * k + 3 * f) * plane..(n * 3 * k + 3 * f + 3) * plane];
+            out.extend(rgb.iter().map(|&b| f32::from(b)));
+            let m = &masks[(n * k + f) * c * plane..((n * k + f) * c + c) * plane];
+            out.extend(m.iter().map(|&b| if b != 0 { 255.0 } else { 0.0 }));
+        }
+    }
+    out
+}
+
+/// The pixel counts `[N, C]` the gate reads when acting with `source = given`: of the newest
+/// frame's masks in `masks` (`[N, K, C, H, W]`); empty for every other source.
+pub(crate) fn acting_given_counts(config: &AgentConfig, source: Option<GateSource>, masks: Option<&[u8]>, count: usize) -> Vec<u32> {
+    let plane = config.image_size * config.image_size;
+    match (source, masks) {
+        (Some(GateSource::Given), Some(m)) => {
+            plane_counts(&newest_frame_masks(m, count, config.frame_stack, config.num_concepts * plane), plane)
+        }
+        _ => Vec::new(),
+    }
 }
 
 impl Agent {
@@ -146,44 +232,10 @@ impl Agent {
         let device = device.clone().without_autodiff();
         let train_device = device.clone().autodiff();
         let components = config.method.components();
-        let sizes = encoder_sizes(config.image_size).expect("validated image size");
-        let repr_dim = config.repr_dim();
 
         let mut init_rng = stream(seed, streams::INIT);
         let mut init = LayerInit { rng: &mut init_rng, device: &train_device };
-        let encoder =
-            EncoderConfig { input_channels: config.input_channels(), num_filters: config.num_filters }.init(&mut init);
-        let concept = components.positive_embedding.then(|| {
-            let head = ConceptHeadConfig {
-                repr_dim,
-                num_concepts: config.num_concepts,
-                embedding_dim: config.cde.embedding_dim,
-                negative_embedding: components.negative_embedding,
-                kind: config.cde.head,
-                trunk_dim: config.feature_dim,
-            }
-            .init(&mut init);
-            let decoder = MaskDecoderConfig {
-                embedding_dim: config.cde.embedding_dim,
-                num_filters: config.num_filters,
-                encoder_sizes: sizes,
-            }
-            .init(&mut init);
-            ConceptModel { head, decoder }
-        });
-        let (trunk_dim, concept_dim) = match (components.positive_embedding, config.cde.input) {
-            (false, _) => (Some(config.feature_dim), 0),
-            (true, ConceptInput::Concept) => (None, config.concept_dim()),
-            (true, ConceptInput::TrunkAndConcept) => (Some(config.feature_dim), config.concept_dim()),
-        };
-        let heads = HeadConfig {
-            repr_dim,
-            trunk_dim,
-            concept_dim,
-            hidden_dim: config.hidden_dim,
-            action_dim: config.action_dim,
-        };
-        let actor = heads.init_actor(&mut init);
+        let ActingNetworks { encoder, concept, actor, heads } = ActingNetworks::init(&config, &mut init);
         let critic = heads.init_critic(&mut init);
         // DrQ-v2: `critic_target.load_state_dict(critic.state_dict())`.
         let critic_target = critic.valid().fork(&device);
@@ -273,25 +325,9 @@ impl Agent {
         self.config.image_size * self.config.image_size
     }
 
-    /// The encoder's input for `count` observations: RGB as f32, and for RGBM each frame's masks
-    /// after its RGB channels, scaled to 0/255 so `/255 - 0.5` treats them like pixels.
+    /// [`network_input`] with this agent's config.
     fn network_input(&self, frames: &[u8], masks: Option<&[u8]>, count: usize) -> Vec<f32> {
-        if !self.config.method.components().mask_input {
-            return to_f32(frames);
-        }
-        let masks = masks.expect("RGBM input needs masks (checked by the caller)");
-        let plane = self.frame_pixels();
-        let (k, c) = (self.config.frame_stack, self.config.num_concepts);
-        let mut out = Vec::with_capacity(count * k * (3 + c) * plane);
-        for n in 0..count {
-            for f in 0..k {
-                let rgb = &frames[(n * 3 * k + 3 * f) * plane..(n * 3 * k + 3 * f + 3) * plane];
-                out.extend(rgb.iter().map(|&b| f32::from(b)));
-                let m = &masks[(n * k + f) * c * plane..((n * k + f) * c + c) * plane];
-                out.extend(m.iter().map(|&b| if b != 0 { 255.0 } else { 0.0 }));
-            }
-        }
-        out
+        network_input(&self.config, frames, masks, count)
     }
 
     /// Where the gate p comes from when acting with this `eval_mode` (with `false`, also in
@@ -380,13 +416,7 @@ impl Agent {
         if !eval_mode && step < self.config.num_expl_steps {
             return Ok((0..count * action_dim).map(|_| self.rng.random_range(-1.0f32..1.0)).collect());
         }
-        let per_frame = self.config.num_concepts * self.frame_pixels();
-        let given_counts = match (source, masks) {
-            (Some(GateSource::Given), Some(m)) => {
-                plane_counts(&newest_frame_masks(m, count, self.config.frame_stack, per_frame), self.frame_pixels())
-            }
-            _ => Vec::new(),
-        };
+        let given_counts = acting_given_counts(&self.config, source, masks, count);
         let features = self.infer_features(obs, masks, count, Gate::acting(source, &given_counts, clean_counts));
         let mu: Vec<f32> = self.actor.valid().forward(&features).into_data().try_to_vec().expect("f32 actions");
         if eval_mode {

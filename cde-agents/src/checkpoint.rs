@@ -133,9 +133,7 @@ impl Agent {
         extra: Vec<Box<dyn Exploration>>,
     ) -> Result<Agent> {
         let dir = dir.as_ref();
-        let manifest_path = dir.join(MANIFEST_FILE);
-        let manifest = read_manifest(&manifest_path, dir)?;
-        manifest.config.validate().map_err(|e| Error::checkpoint(&manifest_path, format!("holds an invalid config: {e}")))?;
+        let (manifest, manifest_path) = read_valid_manifest(dir)?;
         let mut agent = Agent::with_explorations(manifest.config.clone(), device, manifest.seed, extra)?;
         let names: Vec<String> = agent.explorations.iter().map(|e| e.name().to_owned()).collect();
         if names != manifest.explorations {
@@ -148,20 +146,7 @@ impl Agent {
         for (part, file, expected) in
             [(Part::Weights, WEIGHTS_FILE, manifest.weights_crc32c), (Part::Optimizer, OPTIMIZER_FILE, manifest.optimizer_crc32c)]
         {
-            let path = dir.join(file);
-            let bytes = std::fs::read(&path).map_err(|source| Error::Io { path: path.clone(), source })?;
-            record.read_part(part, &bytes, &path)?;
-            let crc = crc32c::crc32c(&bytes);
-            if crc != expected {
-                return Err(Error::checkpoint(
-                    &path,
-                    format!(
-                        "does not match {}: its CRC32C is {crc:08x}, the manifest expects {expected:08x} (a damaged \
-                         copy, or a file from another checkpoint or an interrupted save)",
-                        manifest_path.display()
-                    ),
-                ));
-            }
+            read_tensor_file(&mut record, part, &dir.join(file), expected, &manifest_path)?;
         }
         agent.restore(&mut record).map_err(|e| at_file(e, &dir.join(WEIGHTS_FILE)))?;
         agent.num_updates = manifest.num_updates;
@@ -192,6 +177,43 @@ impl Agent {
         }
         Ok(())
     }
+}
+
+/// The config and the weights of checkpoint `dir`, and nothing else: its manifest read and its
+/// config validated as [`Agent::load`] does, [`WEIGHTS_FILE`] checked against the manifest's
+/// CRC32C; the optimizer file is not read. What [`crate::Policy::load`] builds on.
+pub(crate) fn read_weights(dir: &Path) -> Result<(AgentConfig, StateRecord)> {
+    let (manifest, manifest_path) = read_valid_manifest(dir)?;
+    let mut record = StateRecord::new();
+    read_tensor_file(&mut record, Part::Weights, &dir.join(WEIGHTS_FILE), manifest.weights_crc32c, &manifest_path)?;
+    Ok((manifest.config, record))
+}
+
+/// The manifest of checkpoint `dir`, with a valid config, and its path.
+fn read_valid_manifest(dir: &Path) -> Result<(Manifest, std::path::PathBuf)> {
+    let manifest_path = dir.join(MANIFEST_FILE);
+    let manifest = read_manifest(&manifest_path, dir)?;
+    manifest.config.validate().map_err(|e| Error::checkpoint(&manifest_path, format!("holds an invalid config: {e}")))?;
+    Ok((manifest, manifest_path))
+}
+
+/// Adds the tensors of the safetensors file at `path` to `part` of `record`, refusing a file
+/// whose CRC32C is not the `expected` one the manifest at `manifest_path` holds.
+fn read_tensor_file(record: &mut StateRecord, part: Part, path: &Path, expected: u32, manifest_path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_owned(), source })?;
+    record.read_part(part, &bytes, path)?;
+    let crc = crc32c::crc32c(&bytes);
+    if crc != expected {
+        return Err(Error::checkpoint(
+            path,
+            format!(
+                "does not match {}: its CRC32C is {crc:08x}, the manifest expects {expected:08x} (a damaged \
+                 copy, or a file from another checkpoint or an interrupted save)",
+                manifest_path.display()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Reads and checks the manifest at `path` (in checkpoint directory `dir`); a manifest of another
@@ -225,7 +247,7 @@ fn read_manifest(path: &Path, dir: &Path) -> Result<Manifest> {
 }
 
 /// Puts a record-level error (named by its tensor group) under the file it came from.
-fn at_file(error: Error, file: &Path) -> Error {
+pub(crate) fn at_file(error: Error, file: &Path) -> Error {
     match error {
         Error::Checkpoint { path, reason } if path.as_os_str().is_empty() => Error::checkpoint(file, reason),
         Error::Checkpoint { path, reason } => Error::checkpoint(file, format!("`{}` {reason}", path.display())),

@@ -14,6 +14,8 @@
 //! it, and `xtask/examples/train_rnd.rs` adds plain RND from outside the crates and trains it. Checkpoints ([`Agent::save`],
 //! [`Agent::load`]) hold networks, optimizer states, counters and random streams; the weights are a
 //! safetensors file that `safetensors.torch.load_file` opens (`checkpoint.rs` names them).
+//! [`Policy`] loads only the acting part of a checkpoint (encoder, actor, CDE's concept head and
+//! decoder) and gives the deterministic action, as `Agent::act` with `eval_mode = true` does.
 //!
 //! **Reading the update.** [`Agent::update`] is DrQ-v2's: `update_critic`, `update_actor`, the
 //! target critic's EMA (`agent.rs`). In `update_critic`, CDE's concept model adds c to the
@@ -58,6 +60,7 @@ mod exploration;
 mod init;
 mod metrics;
 mod params;
+mod policy;
 mod record;
 mod rng;
 #[cfg(test)]
@@ -86,5 +89,6 @@ pub use exploration::{
 pub use init::orthogonal;
 pub use metrics::{Metrics, names};
 pub use params::{HostTensor, soft_update};
+pub use policy::Policy;
 pub use record::StateRecord;
 pub use rng::RngState;

@@ -1,12 +1,11 @@
 //! Checkpoints: a round trip gives the same actions and the same training; damaged or mismatched
 //! files are errors that name the file and the problem; Python's safetensors opens the weights.
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use cde_agents::{Agent, DeviceKind, Error, MANIFEST_FILE, Method, OPTIMIZER_FILE, WEIGHTS_FILE, burn_device};
 
-use crate::common::{random_batch, random_observation, small_config};
+use crate::common::{python_with, random_batch, random_observation, small_config};
 
 fn trained(method: Method, updates: u64) -> Agent {
     let device = burn_device(DeviceKind::Flex).unwrap();
@@ -135,44 +134,10 @@ for path in sys.argv[1:]:
 print(json.dumps(out))
 "#;
 
-/// A Python with `safetensors` and `numpy`: the system's `python3` if it has both, else a venv
-/// made for these tests under the target directory (`python3 -m venv` + `pip install`). Without
-/// `python3` on PATH it panics naming the fix, unless `CDE_TESTS_WITHOUT_PYTHON=1` says Python is
-/// knowingly absent (then `None`, and the test says it skipped); a venv or pip failure panics.
-fn python_with_safetensors() -> Option<PathBuf> {
-    let imports = |python: &Path| {
-        Command::new(python).args(["-c", "import safetensors.numpy, numpy"]).output().is_ok_and(|o| o.status.success())
-    };
-    if let Err(err) = Command::new("python3").arg("--version").output() {
-        if std::env::var("CDE_TESTS_WITHOUT_PYTHON").as_deref() == Ok("1") {
-            println!("SKIPPED (CDE_TESTS_WITHOUT_PYTHON=1): the PyTorch-side checkpoint check needs python3");
-            return None;
-        }
-        panic!(
-            "the checkpoint's Python check needs python3 on PATH ({err}): install python3 and python3-venv \
-             (Debian: apt-get install python3 python3-venv), or set CDE_TESTS_WITHOUT_PYTHON=1 to skip it knowingly"
-        );
-    }
-    let system = PathBuf::from("python3");
-    if imports(&system) {
-        return Some(system);
-    }
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("venv-safetensors");
-    let python = venv.join("bin").join("python");
-    if !imports(&python) {
-        let run = |command: &mut Command| {
-            let output = command.output().unwrap();
-            assert!(output.status.success(), "{command:?} failed:\n{}", String::from_utf8_lossy(&output.stderr));
-        };
-        run(Command::new("python3").arg("-m").arg("venv").arg(&venv));
-        run(Command::new(&python).args(["-m", "pip", "install", "--quiet", "safetensors", "numpy"]));
-    }
-    Some(python)
-}
-
 #[test]
 fn python_safetensors_opens_the_checkpoint_with_the_module_names() {
-    let Some(python) = python_with_safetensors() else { return };
+    let python = python_with("import safetensors.numpy, numpy", &["safetensors", "numpy"], "venv-safetensors", "the checkpoint's Python check");
+    let Some(python) = python else { return };
     for method in [Method::Cde, Method::RgbDrnd] {
         let agent = trained(method, 1);
         let config = agent.config().clone();

@@ -1,5 +1,8 @@
 //! Small configs and synthetic batches shared by the tests.
 
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
 use cde_agents::{AgentConfig, Method};
 use cde_core::Batch;
 use rand::{Rng, SeedableRng};
@@ -90,4 +93,40 @@ pub fn newest_counts(masks: &[u8], batch_size: usize, k: usize, c: usize, plane:
 pub fn random_observation(config: &AgentConfig, seed: u64) -> (Vec<u8>, Vec<u8>) {
     let batch = random_batch(&AgentConfig { method: Method::Cde, ..config.clone() }, 1, seed);
     (batch.obs, batch.obs_masks)
+}
+
+/// A Python that imports `modules` (`import_line`): the system's `python3` if it does, else a
+/// venv made for these tests under the target directory with `pip install packages`. Without
+/// `python3` on PATH it panics naming the packages, unless `CDE_TESTS_WITHOUT_PYTHON=1` says Python
+/// is knowingly absent (then `None`, and the test says it skipped); a venv or pip failure panics
+/// with pip's message.
+pub fn python_with(import_line: &str, packages: &[&str], venv_name: &str, what: &str) -> Option<PathBuf> {
+    let imports = |python: &Path| Command::new(python).args(["-c", import_line]).output().is_ok_and(|o| o.status.success());
+    if let Err(err) = Command::new("python3").arg("--version").output() {
+        if std::env::var("CDE_TESTS_WITHOUT_PYTHON").as_deref() == Ok("1") {
+            println!("SKIPPED (CDE_TESTS_WITHOUT_PYTHON=1): {what} needs python3 with {}", packages.join(", "));
+            return None;
+        }
+        panic!(
+            "{what} needs python3 on PATH ({err}) and the pip packages {}: install python3 and python3-venv \
+             (Debian: apt-get install python3 python3-venv; the test pip-installs the packages into a venv), or set \
+             CDE_TESTS_WITHOUT_PYTHON=1 to skip it knowingly",
+            packages.join(", ")
+        );
+    }
+    let system = PathBuf::from("python3");
+    if imports(&system) {
+        return Some(system);
+    }
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(venv_name);
+    let python = venv.join("bin").join("python");
+    if !imports(&python) {
+        let run = |command: &mut Command| {
+            let output = command.output().unwrap();
+            assert!(output.status.success(), "{what}: {command:?} failed:\n{}", String::from_utf8_lossy(&output.stderr));
+        };
+        run(Command::new("python3").arg("-m").arg("venv").arg(&venv));
+        run(Command::new(&python).args(["-m", "pip", "install", "--quiet"]).args(packages));
+    }
+    Some(python)
 }

@@ -7,5 +7,6 @@ mod determinism;
 mod dot_env;
 mod gate;
 mod learning;
+mod policy;
 mod shapes;
 mod wgpu;
