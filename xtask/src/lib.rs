@@ -24,7 +24,7 @@ pub mod plot;
 pub mod report;
 pub mod stats;
 pub mod sweep;
-mod tensorboard;
+pub mod tensorboard;
 pub mod train;
 mod video;
 

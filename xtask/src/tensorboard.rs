@@ -1,10 +1,12 @@
-//! A TensorBoard event-file writer for scalars.
+//! A TensorBoard event-file writer for scalars and images.
 //!
 //! TensorBoard reads `events.out.tfevents.*` files: TFRecords (`u64` length, masked CRC32C of the
 //! length, the payload, masked CRC32C of the payload) whose payloads are `tensorflow.Event`
-//! protobufs. Scalars need four protobuf fields, so they are encoded here by hand rather than
+//! protobufs. Scalars need four protobuf fields and images (`Summary.Image`: height, width,
+//! colorspace, the encoded PNG or GIF) four more, so they are encoded here by hand rather than
 //! through the `tensorboard-rs` crate, which pins `image` 0.23 and `protobuf` 2 and leaves most of
-//! its API `unimplemented!()`.
+//! its API `unimplemented!()`. An animated GIF in an image summary plays in TensorBoard's Images
+//! tab (tensorboardX's `add_video` writes videos the same way).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -41,6 +43,28 @@ impl EventWriter {
         let mut summary_value = Vec::new();
         put_bytes(&mut summary_value, 1, tag.as_bytes());
         put_float(&mut summary_value, 2, value);
+        let mut summary = Vec::new();
+        put_bytes(&mut summary, 1, &summary_value);
+        let mut event = Vec::new();
+        put_double(&mut event, 1, wall_time());
+        put_varint_field(&mut event, 2, step);
+        put_bytes(&mut event, 5, &summary);
+        self.write_record(&event)
+    }
+
+    /// Records an encoded image (PNG, or an animated GIF, which TensorBoard plays) of
+    /// `width` x `height` RGB pixels under `tag` at `step`.
+    pub fn image(&mut self, tag: &str, encoded: &[u8], width: u32, height: u32, step: u64) -> Result<()> {
+        /// `Summary.Image.colorspace` of RGB.
+        const RGB: u64 = 3;
+        let mut image = Vec::new();
+        put_varint_field(&mut image, 1, u64::from(height));
+        put_varint_field(&mut image, 2, u64::from(width));
+        put_varint_field(&mut image, 3, RGB);
+        put_bytes(&mut image, 4, encoded);
+        let mut summary_value = Vec::new();
+        put_bytes(&mut summary_value, 1, tag.as_bytes());
+        put_bytes(&mut summary_value, 4, &image);
         let mut summary = Vec::new();
         put_bytes(&mut summary, 1, &summary_value);
         let mut event = Vec::new();
@@ -109,10 +133,29 @@ fn put_float(out: &mut Vec<u8>, field: u32, value: f32) {
     out.extend_from_slice(&value.to_le_bytes());
 }
 
-/// Reads back the `(tag, step, value)` scalars of an event file, checking every checksum (the
-/// tests' check that TensorBoard can read what the loop writes).
-#[cfg(test)]
+/// One summary value read back from an event file.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Summary {
+    /// `(tag, step, value)`.
+    Scalar(String, u64, f32),
+    /// `(tag, step, width, height, encoded bytes)`.
+    Image(String, u64, u32, u32, Vec<u8>),
+}
+
+/// Reads back the `(tag, step, value)` scalars of an event file, checking every checksum (how the
+/// tests check that TensorBoard can read what the loop writes).
 pub fn read_scalars(path: &Path) -> Result<Vec<(String, u64, f32)>> {
+    Ok(read_summaries(path)?
+        .into_iter()
+        .filter_map(|s| match s {
+            Summary::Scalar(tag, step, value) => Some((tag, step, value)),
+            Summary::Image(..) => None,
+        })
+        .collect())
+}
+
+/// Reads back every scalar and image summary of an event file, checking every checksum.
+pub fn read_summaries(path: &Path) -> Result<Vec<Summary>> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let mut scalars = Vec::new();
     let mut at = 0;
@@ -135,7 +178,6 @@ pub fn read_scalars(path: &Path) -> Result<Vec<(String, u64, f32)>> {
 }
 
 /// Minimal protobuf reader: `(field, wire type, varint or slice)` triples.
-#[cfg(test)]
 fn fields(mut bytes: &[u8]) -> Result<Vec<(u32, u64, &[u8])>> {
     fn varint(bytes: &mut &[u8]) -> Result<u64> {
         let mut value = 0u64;
@@ -173,21 +215,29 @@ fn fields(mut bytes: &[u8]) -> Result<Vec<(u32, u64, &[u8])>> {
     Ok(out)
 }
 
-#[cfg(test)]
-fn decode_event(payload: &[u8]) -> Result<Vec<(String, u64, f32)>> {
+fn decode_event(payload: &[u8]) -> Result<Vec<Summary>> {
     let event = fields(payload)?;
     let step = event.iter().find(|f| f.0 == 2).map_or(0, |f| f.1);
-    let mut scalars = Vec::new();
+    let mut summaries = Vec::new();
     for (_, _, summary) in event.iter().filter(|f| f.0 == 5) {
         for (_, _, value) in fields(summary)?.into_iter().filter(|f| f.0 == 1) {
             let value = fields(value)?;
             let tag = value.iter().find(|f| f.0 == 1).context("summary value without a tag")?;
-            let simple = value.iter().find(|f| f.0 == 2).context("summary value without a scalar")?;
-            let number = f32::from_le_bytes(simple.2.try_into().context("scalar is not 4 bytes")?);
-            scalars.push((String::from_utf8_lossy(tag.2).into_owned(), step, number));
+            let tag = String::from_utf8_lossy(tag.2).into_owned();
+            if let Some(simple) = value.iter().find(|f| f.0 == 2) {
+                let number = f32::from_le_bytes(simple.2.try_into().context("scalar is not 4 bytes")?);
+                summaries.push(Summary::Scalar(tag, step, number));
+            } else if let Some(image) = value.iter().find(|f| f.0 == 4) {
+                let image = fields(image.2)?;
+                let number = |field: u32| image.iter().find(|f| f.0 == field).map(|f| f.1 as u32).context("image without its size");
+                let encoded = image.iter().find(|f| f.0 == 4).context("image without its bytes")?.2.to_vec();
+                summaries.push(Summary::Image(tag, step, number(2)?, number(1)?, encoded));
+            } else {
+                anyhow::bail!("summary value `{tag}` is neither a scalar nor an image");
+            }
         }
     }
-    Ok(scalars)
+    Ok(summaries)
 }
 
 #[cfg(test)]
@@ -214,6 +264,23 @@ mod tests {
         assert_eq!(
             scalars,
             [("eval/success_rate".to_owned(), 10_000, 0.5), ("losses/critic_loss".to_owned(), 300_000, 1.25)]
+        );
+    }
+
+    #[test]
+    fn images_round_trip_beside_scalars() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut writer = EventWriter::create(dir.path()).unwrap();
+        writer.scalar("eval/success_rate", 0.5, 100).unwrap();
+        writer.image("eval/episode", b"GIF89a...", 252, 84, 100).unwrap();
+        writer.flush().unwrap();
+        let file = std::fs::read_dir(dir.path()).unwrap().next().unwrap().unwrap().path();
+        assert_eq!(
+            read_summaries(&file).unwrap(),
+            [
+                Summary::Scalar("eval/success_rate".to_owned(), 100, 0.5),
+                Summary::Image("eval/episode".to_owned(), 100, 252, 84, b"GIF89a...".to_vec())
+            ]
         );
     }
 

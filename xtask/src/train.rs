@@ -568,12 +568,17 @@ impl Workspace {
         self.tb.scalar(&format!("{prefix}/episode_reward"), mean(&rewards) as f32, frame)?;
         self.tb.scalar(&format!("{prefix}/success_rate"), success_rate as f32, frame)?;
         self.tb.scalar(&format!("{prefix}/success_at_end_rate"), success_at_end_rate as f32, frame)?;
-        self.tb.flush()?;
         self.state.last_eval_success = Some(success_rate);
         if !gif_frames.is_empty() {
             let name = if is_final { format!("final_frame_{frame:09}.gif") } else { format!("frame_{frame:09}.gif") };
-            video::write_gif(&self.run_dir.join("eval").join(name), &gif_frames)?;
+            let path = self.run_dir.join("eval").join(name);
+            video::write_gif(&path, &gif_frames)?;
+            // The same GIF in TensorBoard's Images tab, where it plays.
+            let gif = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            let (width, height) = video::gif_size(&gif).with_context(|| format!("{} is not a GIF", path.display()))?;
+            self.tb.image(&format!("{prefix}/episode"), &gif, width, height, frame)?;
         }
+        self.tb.flush()?;
         println!(
             "{} at frame {frame}: success rate {success_rate:.2} (at the end {success_at_end_rate:.2}) over {episodes} \
              {} episodes, mean reward {:.1} ({:.1}s)",

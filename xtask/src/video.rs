@@ -80,6 +80,13 @@ pub fn write_gif(path: &Path, panels: &[Panel]) -> Result<()> {
     .with_context(|| format!("writing the GIF {}", path.display()))
 }
 
+/// The width and height of a GIF (its logical screen), or `None` if `bytes` is not one.
+pub fn gif_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    let header = bytes.get(..10)?;
+    (header.starts_with(b"GIF87a") || header.starts_with(b"GIF89a"))
+        .then(|| (u32::from(u16::from_le_bytes([header[6], header[7]])), u32::from(u16::from_le_bytes([header[8], header[9]]))))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -110,5 +117,8 @@ mod tests {
         let frames = decoder.into_frames().collect_frames().unwrap();
         assert_eq!(frames.len(), 3);
         assert_eq!(frames[0].buffer().width(), 8 * SCALE * 3);
+        let size = gif_size(&std::fs::read(&path).unwrap());
+        assert_eq!(size, Some((frames[0].buffer().width(), frames[0].buffer().height())));
+        assert_eq!(gif_size(b"\x89PNG\r\n\x1a\n.."), None);
     }
 }

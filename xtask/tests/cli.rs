@@ -122,7 +122,23 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     let gifs = std::fs::read_dir(run_dir.join("eval")).unwrap().count();
     assert_eq!(gifs, 3, "one GIF per evaluation");
     let tb = std::fs::read_dir(run_dir.join("tb")).unwrap().next().unwrap().unwrap().path();
-    assert!(std::fs::metadata(tb).unwrap().len() > 100, "TensorBoard events were written");
+    // TensorBoard gets the evaluation scalars and each evaluation's first episode as a GIF.
+    let summaries = xtask::tensorboard::read_summaries(&tb).unwrap();
+    let images: Vec<(&str, u64)> = summaries
+        .iter()
+        .filter_map(|s| match s {
+            xtask::tensorboard::Summary::Image(tag, step, width, height, gif) => {
+                assert!(gif.starts_with(b"GIF89a") && *width > *height && *height > 0, "{tag} at {step}");
+                Some((tag.as_str(), *step))
+            }
+            xtask::tensorboard::Summary::Scalar(..) => None,
+        })
+        .collect();
+    assert_eq!(images, [("eval/episode", 0), ("eval/episode", 60), ("eval_final/episode", 120)]);
+    let final_at_end = |s: &xtask::tensorboard::Summary| {
+        matches!(s, xtask::tensorboard::Summary::Scalar(tag, 120, _) if tag == "eval_final/success_at_end_rate")
+    };
+    assert!(summaries.iter().any(final_at_end), "the final evaluation's scalars are logged");
     assert_eq!(read_column(&run_dir.join("ee_positions.csv"), "frame").len(), 120);
 
     // Deployment: the checkpoint acts without any mask source.
