@@ -4,13 +4,18 @@
 //! ```text
 //! cargo run --release -p cde-envs --example filmstrip -- --task microwave --out docs/img
 //! cargo run --release -p cde-envs --example filmstrip -- --task all --out docs/img
+//! cargo run --release -p cde-envs --example filmstrip -- --task all --out docs/img --randomize 6
 //! ```
+//!
+//! With `--randomize N` it writes `randomized_<task>.png` instead: the reset frame of N episodes
+//! (seeds `seed .. seed + N`) with `randomize.enabled = true` and the default ranges, without the
+//! mask overlay.
 
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use cde_core::{Env, Image, Mask, Observation, TaskSpec};
-use cde_envs::{EnvConfig, make_env, scripted_policy};
+use cde_envs::{EnvConfig, RandomizeConfig, make_env, scripted_policy};
 use cde_render::RendererBuilder;
 use clap::Parser;
 
@@ -34,6 +39,10 @@ struct Args {
     /// Pixel upscale of each frame (nearest neighbour), for a readable README.
     #[arg(long, default_value_t = 2)]
     zoom: u32,
+    /// Instead of a solve, the first frames of this many randomised resets
+    /// (`randomize.enabled = true`, default ranges), written to `randomized_<task>.png`.
+    #[arg(long)]
+    randomize: Option<usize>,
 }
 
 /// Tint the masked pixels towards green, so the mask and the picture both stay readable.
@@ -72,6 +81,35 @@ fn strip(frames: &[Image], zoom: u32) -> Image {
         }
     }
     out
+}
+
+fn run_randomized(
+    task: &str,
+    episodes: usize,
+    args: &Args,
+    renderer: &Arc<cde_render::Renderer>,
+) -> cde_core::Result<PathBuf> {
+    let cfg = EnvConfig {
+        randomize: RandomizeConfig {
+            enabled: true,
+            ..RandomizeConfig::default()
+        },
+        ..EnvConfig::default()
+    };
+    let mut env = make_env(task, &cfg, Some(renderer.clone()))?;
+    let seeds: Vec<u64> = (args.seed..).take(episodes.max(1)).collect();
+    let frames = seeds
+        .iter()
+        .map(|&seed| Ok(env.reset(seed)?.rgb))
+        .collect::<cde_core::Result<Vec<Image>>>()?;
+    std::fs::create_dir_all(&args.out).map_err(|e| cde_core::Error::io(&args.out, e))?;
+    let path = args.out.join(format!("randomized_{task}.png"));
+    strip(&frames, args.zoom).save_png(&path)?;
+    println!(
+        "{task}: randomised resets of seeds {seeds:?} -> {}",
+        path.display()
+    );
+    Ok(path)
 }
 
 fn run(task: &str, args: &Args, renderer: &Arc<cde_render::Renderer>) -> cde_core::Result<PathBuf> {
@@ -126,7 +164,10 @@ fn main() -> cde_core::Result<()> {
             .map_err(|e| cde_core::Error::Env(Box::new(e)))?,
     );
     for task in tasks {
-        run(task, &args, &renderer)?;
+        match args.randomize {
+            Some(episodes) => run_randomized(task, episodes, &args, &renderer)?,
+            None => run(task, &args, &renderer)?,
+        };
     }
     Ok(())
 }

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::randomize::RandomizeConfig;
 
 /// Which kitchen burner knob the `knob` task turns.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -229,6 +230,10 @@ pub struct EnvConfig {
     pub reset_pitch_deg: Option<f32>,
     /// Arm servos and gripper.
     pub arm: ArmConfig,
+    /// Visual domain randomisation (colours, tiled-texture scale, lights, wrist camera pose, the
+    /// kettle's place), drawn per episode from the reset seed; off by default (the paper's
+    /// setting), which leaves every frame as without it. See [`RandomizeConfig`] for the ranges.
+    pub randomize: RandomizeConfig,
 }
 
 impl Default for EnvConfig {
@@ -250,6 +255,7 @@ impl Default for EnvConfig {
             joint_noise_rad: 0.02,
             reset_pitch_deg: None,
             arm: ArmConfig::default(),
+            randomize: RandomizeConfig::default(),
         }
     }
 }
@@ -284,6 +290,7 @@ pub(crate) struct ResolvedConfig {
     pub joint_noise_rad: f32,
     pub reset_pitch_deg: f32,
     pub arm: ArmConfig,
+    pub randomize: RandomizeConfig,
 }
 
 impl ResolvedConfig {
@@ -323,6 +330,7 @@ impl EnvConfig {
             joint_noise_rad: self.joint_noise_rad,
             reset_pitch_deg: self.reset_pitch_deg.unwrap_or(defaults.reset_pitch_deg),
             arm: self.arm,
+            randomize: self.randomize,
         };
         resolved.check()?;
         Ok(resolved)
@@ -427,6 +435,7 @@ impl ResolvedConfig {
         positive("arm.servo_frequency_rad_s", self.arm.servo_frequency_rad_s)?;
         positive("arm.finger_force_n", self.arm.finger_force_n)?;
         positive("arm.velocity_limit_scale", self.arm.velocity_limit_scale)?;
+        self.randomize.check()?;
         Ok(())
     }
 }

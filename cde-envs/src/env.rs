@@ -11,6 +11,7 @@ use crate::config::{EnvConfig, RenderQuality, ResolvedConfig, RewardMode, Shapin
 use crate::controller::EeController;
 use crate::error::{Error, Result};
 use crate::policy::{PrivilegedState, ScriptedPolicy};
+use crate::randomize::{self, Appearance};
 use crate::reward::ExplorationMeasures;
 use crate::snapshot::{MeshTable, RenderContext, scene, wrist_camera};
 use crate::tasks::{ObjectState, Task, TaskWorld, task};
@@ -74,6 +75,8 @@ struct Episode {
     success: bool,
     blown_up: bool,
     measures: ExplorationMeasures,
+    /// This episode's visual randomisation; `None` when `randomize.enabled` is off.
+    appearance: Option<Appearance>,
 }
 
 /// What one step did to the physics, before any frame is drawn.
@@ -117,6 +120,7 @@ impl TaskEnv {
             success: false,
             blown_up: false,
             measures,
+            appearance: None,
         };
         TaskEnv {
             task,
@@ -188,7 +192,8 @@ impl TaskEnv {
         &self.concept_ids
     }
 
-    /// The renderer scene of the current state (wrist camera), or `None` without a renderer.
+    /// The renderer scene of the current state (wrist camera), in this episode's randomised look
+    /// when `randomize.enabled`, or `None` without a renderer.
     pub fn scene(&self) -> Option<Scene> {
         self.scene_with(self.cfg.camera.render_quality)
     }
@@ -202,7 +207,11 @@ impl TaskEnv {
             &self.episode.tw.franka,
             &self.cfg.camera,
         );
-        Some(scene(&self.episode.tw.world, &ctx.meshes, camera, quality))
+        let mut scene = scene(&self.episode.tw.world, &ctx.meshes, camera, quality);
+        if let Some(appearance) = &self.episode.appearance {
+            appearance.apply(&mut scene);
+        }
+        Some(scene)
     }
 
     pub(crate) fn render_context(&self) -> Option<&RenderContext> {
@@ -214,6 +223,18 @@ impl TaskEnv {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut tw = self.template.clone();
         self.task.randomize(&mut tw, &mut rng, &self.cfg);
+        // Visual randomisation draws from a stream of its own, so the physics draw above is the
+        // same with it on or off.
+        let appearance = self.cfg.randomize.enabled.then(|| {
+            let mut rng = randomize::appearance_rng(seed);
+            randomize::place_distractors(&mut tw.world, &self.cfg.randomize, &mut rng);
+            randomize::draw(
+                &self.cfg.randomize,
+                &tw.world.visuals,
+                tw.world.lighting.lights.len(),
+                &mut rng,
+            )
+        });
         let controller = EeController::new(&self.cfg, &tw.franka, &tw.world);
         let object = tw.object.measure(&tw.world);
         let success = self.task.is_success(&object);
@@ -226,6 +247,7 @@ impl TaskEnv {
             success,
             blown_up: false,
             measures,
+            appearance,
         };
         self.is_reset = true;
     }

@@ -399,8 +399,8 @@ impl World {
         handle
     }
 
-    /// The body the first visual with `object_id` is drawn on (tests find the kettle by it).
-    #[cfg(test)]
+    /// The body the first visual with `object_id` is drawn on (tests and the randomisation find
+    /// the kettle by it).
     pub(crate) fn body_of(&self, object_id: u16) -> Option<RigidBodyHandle> {
         self.visuals.iter().find(|v| v.object_id == object_id).map(|v| v.body)
     }

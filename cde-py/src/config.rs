@@ -1,7 +1,8 @@
 //! Env kwargs (a JSON object built from Python keyword arguments) to a checked [`EnvConfig`].
 //!
 //! Every field of `cde_envs::EnvConfig` is a kwarg under its own name (`episode_steps`,
-//! `shaping`, `reward`, `terminate_on_success`, `camera={"fovy_deg": 60}`, ...), plus one
+//! `shaping`, `reward`, `terminate_on_success`, `camera={"fovy_deg": 60}`,
+//! `randomize={"enabled": true, "camera_jitter_mm": 5}`, ...), plus one
 //! shorthand: `image_size = N` sets the camera to `N x N`. A `None` value leaves the field at its
 //! default; an unknown name or a wrong type is an error naming it and the valid fields.
 
@@ -93,6 +94,20 @@ mod tests {
             (cfg.camera.width, cfg.camera.height, cfg.camera.fovy_deg),
             (32, 32, 60.0)
         );
+    }
+
+    #[test]
+    fn nested_randomize_fields_reach_the_config() {
+        let cfg =
+            env_config(r#"{"randomize": {"enabled": true, "camera_jitter_deg": 1.5}}"#).unwrap();
+        assert!(cfg.randomize.enabled);
+        assert_eq!(cfg.randomize.camera_jitter_deg, 1.5);
+        let defaults = cde_envs::RandomizeConfig::default();
+        assert_eq!(cfg.randomize.hue_jitter_deg, defaults.hue_jitter_deg);
+        let err = env_config(r#"{"randomize": {"enabled": true, "jitter": 1}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("unknown field `jitter`"), "{err}");
     }
 
     #[test]

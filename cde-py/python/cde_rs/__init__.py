@@ -15,11 +15,49 @@ ground-truth concept ``masks`` (``[C, H, W]`` bool), their ``concepts`` names, `
 ``physics_blowup``. See :class:`cde_rs.CdeEnv` and :class:`cde_rs.CdeVectorEnv`.
 """
 
-from gymnasium.envs.registration import register, registry
+import os
+import stat
+import sys
+import tempfile
 
-from cde_rs._native import TASKS
-from cde_rs.env import CdeEnv
-from cde_rs.vector import CdeVectorEnv
+
+def _set_runtime_dir_if_unset() -> None:
+    """Points ``XDG_RUNTIME_DIR`` at a private directory when it is unset, before any renderer exists.
+
+    Mesa's Vulkan drivers (lavapipe included) probe for a Wayland display when the renderer's
+    instance is created, and libwayland prints ``error: XDG_RUNTIME_DIR is invalid or not set in
+    the environment.`` where the variable is unset (servers, containers, CI). Rendering is headless
+    and never needs a display; in a private ``{tmp}/cde-rs-runtime-{uid}`` (mode 0700) no Wayland
+    socket exists, so the probe fails quietly. The same as ``cde_render::set_runtime_dir_if_unset``,
+    which the Rust binaries call first thing in ``main``; here it runs at import, before the
+    native module is loaded or has started a thread. Nothing changes when the variable is set,
+    off Linux, or when the directory exists but is not a 0700 directory of this user.
+    """
+    if "XDG_RUNTIME_DIR" in os.environ or not sys.platform.startswith("linux"):
+        return
+    uid = os.getuid()
+    path = os.path.join(tempfile.gettempdir(), f"cde-rs-runtime-{uid}")
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    except OSError:
+        return
+    try:
+        meta = os.lstat(path)
+    except OSError:
+        return
+    if stat.S_ISDIR(meta.st_mode) and meta.st_uid == uid and stat.S_IMODE(meta.st_mode) == 0o700:
+        os.environ["XDG_RUNTIME_DIR"] = path
+
+
+_set_runtime_dir_if_unset()
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
+
+from cde_rs._native import TASKS  # noqa: E402
+from cde_rs.env import CdeEnv  # noqa: E402
+from cde_rs.vector import CdeVectorEnv  # noqa: E402
 
 __all__ = ["CdeEnv", "CdeVectorEnv", "ENV_IDS", "TASKS"]
 

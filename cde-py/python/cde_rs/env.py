@@ -60,7 +60,11 @@ class CdeEnv(gym.Env[np.ndarray, np.ndarray]):
     Keyword arguments are the fields of ``cde_envs::EnvConfig`` (``episode_steps``, ``shaping``,
     ``reward``, ``terminate_on_success``, ``joint_noise_rad``, ``camera={...}``, ...) plus
     ``image_size`` (square frames of that many pixels); ``None`` keeps a field's default, an
-    unknown name raises ``ValueError`` listing the valid ones.
+    unknown name raises ``ValueError`` listing the valid ones. Nested settings are dicts of their
+    fields, e.g. visual domain randomisation, off by default:
+    ``randomize={"enabled": True, "camera_jitter_mm": 5.0, "light_jitter_deg": 20.0}`` (colours,
+    light directions and strengths, wrist camera pose and the kettle's place, drawn per episode
+    from the reset seed; see ``cde_envs::RandomizeConfig`` for every range and its unit).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 12.5}
