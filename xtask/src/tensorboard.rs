@@ -43,13 +43,7 @@ impl EventWriter {
         let mut summary_value = Vec::new();
         put_bytes(&mut summary_value, 1, tag.as_bytes());
         put_float(&mut summary_value, 2, value);
-        let mut summary = Vec::new();
-        put_bytes(&mut summary, 1, &summary_value);
-        let mut event = Vec::new();
-        put_double(&mut event, 1, wall_time());
-        put_varint_field(&mut event, 2, step);
-        put_bytes(&mut event, 5, &summary);
-        self.write_record(&event)
+        self.write_summary(&summary_value, step)
     }
 
     /// Records an encoded image (PNG, or an animated GIF, which TensorBoard plays) of
@@ -65,8 +59,13 @@ impl EventWriter {
         let mut summary_value = Vec::new();
         put_bytes(&mut summary_value, 1, tag.as_bytes());
         put_bytes(&mut summary_value, 4, &image);
+        self.write_summary(&summary_value, step)
+    }
+
+    /// Writes an `Event` at `step` holding a `Summary` of one encoded `Summary.Value`.
+    fn write_summary(&mut self, summary_value: &[u8], step: u64) -> Result<()> {
         let mut summary = Vec::new();
-        put_bytes(&mut summary, 1, &summary_value);
+        put_bytes(&mut summary, 1, summary_value);
         let mut event = Vec::new();
         put_double(&mut event, 1, wall_time());
         put_varint_field(&mut event, 2, step);
