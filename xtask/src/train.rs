@@ -572,11 +572,9 @@ impl Workspace {
         if !gif_frames.is_empty() {
             let name = if is_final { format!("final_frame_{frame:09}.gif") } else { format!("frame_{frame:09}.gif") };
             let path = self.run_dir.join("eval").join(name);
-            video::write_gif(&path, &gif_frames)?;
+            let gif = video::write_gif(&path, &gif_frames)?;
             // The same GIF in TensorBoard's Images tab, where it plays.
-            let gif = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            let (width, height) = video::gif_size(&gif).with_context(|| format!("{} is not a GIF", path.display()))?;
-            self.tb.image(&format!("{prefix}/episode"), &gif, width, height, frame)?;
+            self.tb.image(&format!("{prefix}/episode"), &gif.bytes, gif.width, gif.height, frame)?;
         }
         self.tb.flush()?;
         println!(

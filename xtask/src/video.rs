@@ -64,27 +64,38 @@ fn compose(images: &[Image]) -> RgbaImage {
     out
 }
 
-/// Writes the panels as an animated GIF: camera | given masks | predicted masks.
-pub fn write_gif(path: &Path, panels: &[Panel]) -> Result<()> {
-    cde_core::write_atomic_with(path, |file| {
-        let mut encoder = GifEncoder::new_with_speed(file, 10);
-        encoder.set_repeat(Repeat::Infinite).map_err(std::io::Error::other)?;
-        for panel in panels {
-            let frame = Frame::from_parts(compose(&panel_row(panel)), 0, 0, Delay::from_numer_denom_ms(DELAY_MS, 1));
-            encoder.encode_frame(frame).map_err(std::io::Error::other)?;
-        }
-        // The encoder writes the GIF trailer when dropped, before the file is synced.
-        drop(encoder);
-        Ok(())
-    })
-    .with_context(|| format!("writing the GIF {}", path.display()))
+/// An encoded animated GIF and its size in pixels.
+pub struct Gif {
+    /// The GIF file's bytes.
+    pub bytes: Vec<u8>,
+    /// Width of every frame.
+    pub width: u32,
+    /// Height of every frame.
+    pub height: u32,
 }
 
-/// The width and height of a GIF (its logical screen), or `None` if `bytes` is not one.
-pub fn gif_size(bytes: &[u8]) -> Option<(u32, u32)> {
-    let header = bytes.get(..10)?;
-    (header.starts_with(b"GIF87a") || header.starts_with(b"GIF89a"))
-        .then(|| (u32::from(u16::from_le_bytes([header[6], header[7]])), u32::from(u16::from_le_bytes([header[8], header[9]]))))
+/// Encodes the panels as an animated GIF: camera | given masks | predicted masks.
+pub fn encode_gif(panels: &[Panel]) -> Result<Gif> {
+    let mut bytes = Vec::new();
+    let (mut width, mut height) = (0, 0);
+    {
+        let mut encoder = GifEncoder::new_with_speed(&mut bytes, 10);
+        encoder.set_repeat(Repeat::Infinite).context("encoding a GIF")?;
+        for panel in panels {
+            let image = compose(&panel_row(panel));
+            (width, height) = image.dimensions();
+            encoder.encode_frame(Frame::from_parts(image, 0, 0, Delay::from_numer_denom_ms(DELAY_MS, 1))).context("encoding a GIF")?;
+        }
+        // The encoder writes the GIF trailer when dropped.
+    }
+    Ok(Gif { bytes, width, height })
+}
+
+/// Writes the panels as an animated GIF ([`encode_gif`]) to `path`, atomically; returns it.
+pub fn write_gif(path: &Path, panels: &[Panel]) -> Result<Gif> {
+    let gif = encode_gif(panels)?;
+    cde_core::write_atomic(path, &gif.bytes).with_context(|| format!("writing the GIF {}", path.display()))?;
+    Ok(gif)
 }
 
 #[cfg(test)]
@@ -111,14 +122,13 @@ mod tests {
             })
             .collect();
         let path = dir.path().join("eval.gif");
-        write_gif(&path, &panels).unwrap();
+        let gif = write_gif(&path, &panels).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), gif.bytes);
         let decoder = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap())).unwrap();
         use image::AnimationDecoder;
         let frames = decoder.into_frames().collect_frames().unwrap();
         assert_eq!(frames.len(), 3);
         assert_eq!(frames[0].buffer().width(), 8 * SCALE * 3);
-        let size = gif_size(&std::fs::read(&path).unwrap());
-        assert_eq!(size, Some((frames[0].buffer().width(), frames[0].buffer().height())));
-        assert_eq!(gif_size(b"\x89PNG\r\n\x1a\n.."), None);
+        assert_eq!((gif.width, gif.height), (frames[0].buffer().width(), frames[0].buffer().height()));
     }
 }
