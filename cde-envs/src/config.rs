@@ -148,6 +148,31 @@ impl Default for CameraConfig {
     }
 }
 
+/// How the Panda's fingers are drawn; their collision shape is the pad box either way.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub enum FingerVisual {
+    /// The collision pad itself: a 2.1 x 1.3 x 5.2 cm box per finger.
+    Pad,
+    /// The convex hull of the Panda finger's collision mesh (`collision/finger.stl`, 18
+    /// vertices), scaled per axis of the finger frame: `x` across the finger, `y` its thickness
+    /// (away from the gripping face), `z` its length. FrankaKitchen-v1 draws the finger meshes at
+    /// `1.75 1.0 1.75` [GR-xml franka_assets/assets.xml, `finger_viz`]: fingers 3.7 cm wide and
+    /// 9.4 cm long, which hide much of what lies just ahead of the hand. Painted the arm's white,
+    /// as there.
+    Mesh {
+        /// Per-axis scale of the mesh, each in (0, 4].
+        scale: [f32; 3],
+    },
+}
+
+impl FingerVisual {
+    /// FrankaKitchen-v1's fingers (the kitchen tasks' default).
+    pub const KITCHEN: FingerVisual = FingerVisual::Mesh {
+        scale: [1.75, 1.0, 1.75],
+    };
+}
+
 /// Joint servo and gripper settings of the Panda.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -230,6 +255,12 @@ pub struct EnvConfig {
     pub reset_pitch_deg: Option<f32>,
     /// Arm servos and gripper.
     pub arm: ArmConfig,
+    /// How the fingers are drawn (collision is unchanged). `None`: the reference's look,
+    /// [`FingerVisual::KITCHEN`] in the kitchen tasks (FrankaKitchen-v1's 1.75-scaled finger
+    /// meshes) and [`FingerVisual::Pad`] in Lift (robosuite draws its own, unscaled gripper).
+    /// In TOML: `finger_visual = "pad"` or `finger_visual = { mesh = { scale = [1.75, 1.0, 1.75] } }`.
+    /// Runs made before this field existed drew the pads in every task.
+    pub finger_visual: Option<FingerVisual>,
     /// Visual domain randomisation (colours, tiled-texture scale, lights, wrist camera pose, the
     /// kettle's place), drawn per episode from the reset seed; off by default (the paper's
     /// setting), which leaves every frame as without it. See [`RandomizeConfig`] for the ranges.
@@ -255,6 +286,7 @@ impl Default for EnvConfig {
             joint_noise_rad: 0.02,
             reset_pitch_deg: None,
             arm: ArmConfig::default(),
+            finger_visual: None,
             randomize: RandomizeConfig::default(),
         }
     }
@@ -269,6 +301,7 @@ pub(crate) struct TaskDefaults {
     pub workspace: WorkspaceBox,
     pub episode_steps: u32,
     pub reset_pitch_deg: f32,
+    pub finger_visual: FingerVisual,
 }
 
 /// The config with every `None` resolved for one task, checked.
@@ -290,6 +323,7 @@ pub(crate) struct ResolvedConfig {
     pub joint_noise_rad: f32,
     pub reset_pitch_deg: f32,
     pub arm: ArmConfig,
+    pub finger_visual: FingerVisual,
     pub randomize: RandomizeConfig,
 }
 
@@ -330,6 +364,7 @@ impl EnvConfig {
             joint_noise_rad: self.joint_noise_rad,
             reset_pitch_deg: self.reset_pitch_deg.unwrap_or(defaults.reset_pitch_deg),
             arm: self.arm,
+            finger_visual: self.finger_visual.unwrap_or(defaults.finger_visual),
             randomize: self.randomize,
         };
         resolved.check()?;
@@ -435,6 +470,14 @@ impl ResolvedConfig {
         positive("arm.servo_frequency_rad_s", self.arm.servo_frequency_rad_s)?;
         positive("arm.finger_force_n", self.arm.finger_force_n)?;
         positive("arm.velocity_limit_scale", self.arm.velocity_limit_scale)?;
+        if let FingerVisual::Mesh { scale } = self.finger_visual
+            && !scale.iter().all(|s| s.is_finite() && *s > 0.0 && *s <= 4.0)
+        {
+            return Err(Error::Config {
+                field: "finger_visual.mesh.scale",
+                message: format!("each axis must be in (0, 4], got {scale:?}"),
+            });
+        }
         self.randomize.check()?;
         Ok(())
     }
@@ -466,6 +509,7 @@ mod tests {
             },
             episode_steps: 280,
             reset_pitch_deg: 0.0,
+            finger_visual: FingerVisual::KITCHEN,
         }
     }
 

@@ -7,7 +7,7 @@ use cde_render::{Frame, Renderer, Scene};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{EnvConfig, RenderQuality, ResolvedConfig, RewardMode, Shaping};
+use crate::config::{EnvConfig, FingerVisual, RenderQuality, ResolvedConfig, RewardMode, Shaping};
 use crate::controller::EeController;
 use crate::error::{Error, Result};
 use crate::policy::{PrivilegedState, ScriptedPolicy};
@@ -28,6 +28,13 @@ pub fn make_env(
     let template = task.build(&resolved);
     let render = render_context(&resolved, renderer, &template)?;
     Ok(TaskEnv::from_parts(task, resolved, template, render))
+}
+
+/// How `task_id` draws the fingers under `cfg`: its `finger_visual`, or the task's reference look
+/// when that is `None`. A trainer writes it into a run's saved config, so that the run keeps its
+/// look if the default ever changes.
+pub fn finger_visual_of(task_id: &str, cfg: &EnvConfig) -> cde_core::Result<FingerVisual> {
+    Ok(cfg.finger_visual.unwrap_or(task(task_id, cfg.knob)?.defaults().finger_visual))
 }
 
 /// The scripted reference policy of a task in its default config (waypoints over

@@ -1,6 +1,7 @@
 //! The Franka Panda in Rapier: one reduced-coordinate multibody rooted at a fixed base, seven
 //! revolute joints with the real limits and link offsets, two prismatic fingers (0-4 cm each),
-//! capsule/box collision shapes that follow the arm's volume, and the same primitives as visuals.
+//! capsule/box collision shapes that follow the arm's volume, and the same primitives as visuals
+//! (the fingers drawn as the Panda's finger mesh, at the kitchen's 1.75 scale there: [`FingerVisual`]).
 //!
 //! Why a multibody: joints cannot drift apart under contact (doors and knobs push back on the
 //! hand), larger physics steps stay stable, and Rapier's own guide recommends reduced coordinates
@@ -12,7 +13,7 @@
 use glam::{Affine3A, DAffine3, DQuat, DVec3, Quat, Vec3};
 use rapier3d::prelude::*;
 
-use crate::config::ArmConfig;
+use crate::config::{ArmConfig, FingerVisual};
 use crate::kinematics::{
     ARM_DOF, JOINT_LOWER_RAD, JOINT_TORQUE_MAX_NM, JOINT_UPPER_RAD, PandaKinematics,
     dh_parent_from_joint_frame, link7_from_hand,
@@ -25,6 +26,30 @@ pub const FINGER_MAX_M: f32 = 0.04;
 const FINGER_BASE_M: f32 = 0.0584;
 /// Finger box half-extents (m): 2.1 cm wide, 1.3 cm thick, 5.2 cm long.
 const FINGER_HALF_M: Vec3 = Vec3::new(0.0105, 0.0065, 0.026);
+/// The Panda finger's collision mesh (`collision/finger.stl`, 18 vertices, unscaled) in the
+/// left finger's frame (m): `x` across the finger, `y` away from the gripping face, `z` along it
+/// [GR-xml franka_assets/meshes, as MuJoCo 3.3.7 compiles it]. The right finger is the same
+/// turned half a turn about `z` (its geom quat `0 0 0 1`).
+const FINGER_MESH_M: [[f32; 3]; 18] = [
+    [0.01036, 0.02640, 0.00015],
+    [0.01045, 0.00258, 0.00015],
+    [-0.01039, 0.00253, 0.00013],
+    [-0.01048, 0.01610, 0.01899],
+    [-0.01040, 0.02631, 0.00017],
+    [-0.01039, 0.02522, 0.01919],
+    [-0.00873, -0.00002, 0.03616],
+    [0.01040, 0.02525, 0.01904],
+    [0.00584, 0.01427, 0.05380],
+    [0.00862, 0.01399, 0.05133],
+    [0.01049, 0.01510, 0.01844],
+    [0.00869, -0.00013, 0.05017],
+    [-0.00862, -0.00006, 0.05095],
+    [-0.00548, -0.00009, 0.05372],
+    [-0.00528, 0.01429, 0.05385],
+    [-0.00778, 0.01422, 0.05237],
+    [-0.00884, 0.01392, 0.05059],
+    [0.00614, -0.00002, 0.05358],
+];
 /// Finger pad friction (robosuite pads use 2).
 const FINGER_FRICTION: f32 = 2.0;
 /// Link masses (kg), link 0..7, then hand [RPL-franka].
@@ -42,6 +67,8 @@ const FINGER_ARMATURE: f32 = 0.01;
 
 const WHITE: Paint = Paint::glossy(0.92, 0.92, 0.92);
 const GREY: Paint = Paint::matte(0.25, 0.25, 0.27);
+/// The pads' paint; the kitchen's finger meshes are the arm's white (`panda_viz`, rgba 0.95 0.99
+/// 0.92, as the hand) [GR-xml franka_assets/assets.xml].
 const FINGER_PAINT: Paint = Paint::matte(0.15, 0.15, 0.16);
 
 /// A capsule segment `(from, to, radius)` in a link's frame.
@@ -270,12 +297,14 @@ pub struct Franka {
 }
 
 impl Franka {
-    /// Builds the arm with link 0 at `base` and puts it at `q` with the fingers at `finger_m`.
+    /// Builds the arm with link 0 at `base` and puts it at `q` with the fingers at `finger_m`,
+    /// the fingers drawn as `finger_visual` says.
     pub fn build(
         world: &mut World,
         base: DAffine3,
         tcp_offset_m: f64,
         arm: &ArmConfig,
+        finger_visual: FingerVisual,
         q: &[f64; ARM_DOF],
         finger_m: f32,
     ) -> Franka {
@@ -399,10 +428,24 @@ impl Franka {
                     mass_kg: FINGER_MASS_KG,
                     friction: FINGER_FRICTION,
                     groups: groups::ROBOT_PARTS,
-                    paint: Some(FINGER_PAINT),
+                    paint: (finger_visual == FingerVisual::Pad).then_some(FINGER_PAINT),
                     object_id: object_ids::ROBOT,
                 },
             );
+            if let FingerVisual::Mesh { scale } = finger_visual {
+                let (scale, turn) = (Vec3::from(scale), Vec3::new(side, side, 1.0));
+                let points = FINGER_MESH_M
+                    .iter()
+                    .map(|p| Vec3::from(*p) * scale * turn)
+                    .collect();
+                world.add_visual(
+                    body,
+                    Affine3A::IDENTITY,
+                    &Geometry::ConvexHull { points },
+                    WHITE,
+                    object_ids::ROBOT,
+                );
+            }
             let slide = align_x_to(Vec3::new(0.0, side, 0.0));
             let frame1 = to_f32_pose(&finger_frame_in_link7) * Pose::from_rotation(slide);
             let frame2 = Pose::from_rotation(slide);

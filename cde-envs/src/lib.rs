@@ -131,9 +131,10 @@ mod vec_env;
 mod world;
 
 pub use config::{
-    ArmConfig, Burner, CameraConfig, EnvConfig, RenderQuality, RewardMode, Shaping, WorkspaceBox,
+    ArmConfig, Burner, CameraConfig, EnvConfig, FingerVisual, RenderQuality, RewardMode, Shaping,
+    WorkspaceBox,
 };
-pub use env::{TaskEnv, make_env, scripted_policy};
+pub use env::{TaskEnv, finger_visual_of, make_env, scripted_policy};
 pub use error::{Error, Result};
 pub use kinematics::{ForwardKinematics, IkParams, IkSolution, PandaKinematics};
 pub use policy::{PrivilegedState, ScriptedPolicy};

@@ -37,7 +37,7 @@ impl MeshTable {
         };
         let mut entries = Vec::with_capacity(geometries.len());
         for geometry in geometries {
-            let entry = match *geometry {
+            let entry = match geometry {
                 Geometry::Cuboid { half_extents } => (
                     unit_mesh(
                         0,
@@ -45,7 +45,7 @@ impl MeshTable {
                             half_extents: Vec3::ONE,
                         },
                     )?,
-                    half_extents,
+                    *half_extents,
                 ),
                 Geometry::Cylinder {
                     half_height,
@@ -58,15 +58,21 @@ impl MeshTable {
                             radius: 1.0,
                         },
                     )?,
-                    Vec3::new(radius, half_height, radius),
+                    Vec3::new(*radius, *half_height, *radius),
                 ),
                 Geometry::Capsule {
                     half_height,
                     radius,
                 } => (
                     renderer.upload_mesh(&MeshDesc::Capsule {
-                        half_height,
-                        radius,
+                        half_height: *half_height,
+                        radius: *radius,
+                    })?,
+                    Vec3::ONE,
+                ),
+                Geometry::ConvexHull { points } => (
+                    renderer.upload_mesh(&MeshDesc::ConvexHull {
+                        points: points.clone(),
                     })?,
                     Vec3::ONE,
                 ),

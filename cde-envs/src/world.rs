@@ -51,6 +51,11 @@ pub enum Geometry {
         /// Radius (m).
         radius: f32,
     },
+    /// The convex hull of points (m): at least 4, not all in one plane.
+    ConvexHull {
+        /// The points, in the shape's frame (m).
+        points: Vec<Vec3>,
+    },
 }
 
 impl Geometry {
@@ -62,6 +67,10 @@ impl Geometry {
     }
 
     /// The Rapier collider shape of the same geometry.
+    ///
+    /// # Panics
+    /// For a [`Geometry::ConvexHull`] of degenerate points (fewer than 4, or all in one plane):
+    /// the scenes' hulls are constants of this crate.
     pub fn collider(&self) -> ColliderBuilder {
         match *self {
             Geometry::Cuboid { half_extents } => {
@@ -75,6 +84,8 @@ impl Geometry {
                 half_height,
                 radius,
             } => ColliderBuilder::cylinder(half_height, radius),
+            Geometry::ConvexHull { ref points } => ColliderBuilder::convex_hull(points)
+                .expect("a convex hull of at least 4 points not in one plane"),
         }
     }
 }

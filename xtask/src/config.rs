@@ -12,7 +12,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use cde_agents::{AgentConfig, Method};
 use cde_core::{RunConfig, TaskSpec};
-use cde_envs::{EnvConfig, RenderQuality};
+use cde_envs::{EnvConfig, FingerVisual, RenderQuality};
 use serde::{Deserialize, Serialize};
 
 /// Everything a run needs; written to `RUN_DIR/config.toml` before the first step.
@@ -127,6 +127,15 @@ impl TrainConfig {
                 path.display()
             );
         }
+        // Likewise a run without `env.finger_visual` predates the kitchen's reference fingers: it
+        // drew the collision pads in every task.
+        if table.get("env").is_none_or(|env| env.get("finger_visual").is_none()) {
+            config.env.finger_visual = Some(FingerVisual::Pad);
+            eprintln!(
+                "{} predates env.finger_visual: continuing with the finger pads it was trained with",
+                path.display()
+            );
+        }
         config.align(&origins)?;
         Ok(config)
     }
@@ -149,6 +158,9 @@ impl TrainConfig {
         })?;
         self.env.camera.width = self.run.image_size;
         self.env.camera.height = self.run.image_size;
+        // Written out, so that the run keeps its fingers' look if the task's default changes.
+        let fingers = cde_envs::finger_visual_of(&self.run.task, &self.env).map_err(|e| origins.error("env.finger_visual", e.to_string()))?;
+        self.env.finger_visual = Some(fingers);
         Ok(())
     }
 
@@ -311,6 +323,35 @@ mod tests {
         assert_eq!(TrainConfig::load(&path).unwrap().env.camera.render_quality, RenderQuality::Flat);
         std::fs::write(&path, text).unwrap();
         assert_eq!(TrainConfig::load(&path).unwrap(), config, "a run that names its look keeps it");
+    }
+
+    #[test]
+    fn a_run_names_its_fingers_and_one_from_before_them_keeps_the_pads() {
+        let kitchen = TrainConfig::resolve(Preset::Quick, None, &[]).unwrap();
+        assert_eq!(kitchen.env.finger_visual, Some(FingerVisual::KITCHEN), "{}", kitchen.run.task);
+        let lift = TrainConfig::resolve(Preset::Quick, None, &["run.task=lift".to_string()]).unwrap();
+        assert_eq!(lift.env.finger_visual, Some(FingerVisual::Pad));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("config.toml");
+        let text = kitchen.to_toml().unwrap();
+        assert!(text.contains("finger_visual"), "the dump names the fingers:\n{text}");
+        std::fs::write(&path, &text).unwrap();
+        assert_eq!(TrainConfig::load(&path).unwrap(), kitchen, "a run that names its fingers keeps them");
+        let mut lines = text.lines().peekable();
+        let mut old = String::new();
+        while let Some(line) = lines.next() {
+            if line.starts_with("finger_visual") || line.starts_with("[env.finger_visual") {
+                while lines.peek().is_some_and(|next| !next.starts_with('[') && !next.trim().is_empty()) {
+                    lines.next();
+                }
+                continue;
+            }
+            old.push_str(line);
+            old.push('\n');
+        }
+        assert!(!old.contains("finger_visual"), "{old}");
+        std::fs::write(&path, old).unwrap();
+        assert_eq!(TrainConfig::load(&path).unwrap().env.finger_visual, Some(FingerVisual::Pad));
     }
 
     #[test]

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 use super::{ObjectState, Task, TaskObject, TaskWorld, base_pose, perturb_arm, uniform};
-use crate::config::{ResolvedConfig, TaskDefaults, WorkspaceBox};
+use crate::config::{FingerVisual, ResolvedConfig, TaskDefaults, WorkspaceBox};
 use crate::franka::{FINGER_MAX_M, Franka};
 use crate::policy::{CLOSED, Leg, OPEN, PrivilegedState, ScriptedPolicy, hold};
 use crate::reward::{self, ExplorationMeasures};
@@ -122,6 +122,7 @@ impl Task for Lift {
             },
             episode_steps: self.spec().episode_steps,
             reset_pitch_deg: 0.0,
+            finger_visual: FingerVisual::Pad,
         }
     }
 
@@ -218,6 +219,7 @@ impl Task for Lift {
             base_pose(BASE_M, 0.0),
             TCP_OFFSET_M,
             &cfg.arm,
+            cfg.finger_visual,
             &INIT_Q,
             FINGER_MAX_M,
         );

@@ -15,7 +15,7 @@ use rapier3d::prelude::*;
 
 use cde_core::TaskSpec;
 
-use crate::config::{Burner, ResolvedConfig, TaskDefaults, WorkspaceBox};
+use crate::config::{Burner, FingerVisual, ResolvedConfig, TaskDefaults, WorkspaceBox};
 use crate::franka::{Franka, Joint1};
 use crate::kinematics::{ARM_DOF, IkParams, clamp_to_limits};
 use crate::kitchen::{self, Kitchen};
@@ -179,6 +179,7 @@ pub(crate) fn kitchen_defaults() -> TaskDefaults {
         },
         episode_steps: 280,
         reset_pitch_deg: 0.0,
+        finger_visual: FingerVisual::KITCHEN,
     }
 }
 
@@ -196,6 +197,7 @@ pub(crate) fn build_kitchen_world(
         kitchen::robot_base(),
         kitchen::KITCHEN_TCP_OFFSET_M,
         &cfg.arm,
+        cfg.finger_visual,
         &reset_q,
         kitchen::KITCHEN_INIT_FINGER_M,
     );
