@@ -49,6 +49,73 @@ fn episode_files(run_dir: &Path) -> Vec<PathBuf> {
     files
 }
 
+/// Columns a seed does not fix: wall-clock times and rates.
+fn is_wall_clock(column: &str) -> bool {
+    column.starts_with("timing/") || ["fps", "total_time"].contains(&column)
+}
+
+/// What a seed fixes of a run, as text: every row of its logs without the wall-clock columns
+/// (csvlog writes the shortest text that reads back as the same f64, so equal text is equal bits)
+/// and a CRC32C of its latest checkpoint's weights and optimizer state.
+fn run_fingerprint(run_dir: &Path) -> String {
+    let mut out = String::new();
+    for file in ["train.csv", "eval.csv", "ee_positions.csv"] {
+        let text = std::fs::read_to_string(run_dir.join(file)).unwrap();
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+        for (row, line) in lines.enumerate() {
+            let cells = header.iter().zip(line.split(',')).filter(|(column, _)| !is_wall_clock(column));
+            let cells: Vec<String> = cells.map(|(column, value)| format!("{column}={value}")).collect();
+            out.push_str(&format!("{file} {row} {}\n", cells.join(" ")));
+        }
+    }
+    let latest = std::fs::read_to_string(run_dir.join("checkpoints/latest")).unwrap();
+    for file in [cde_agents::WEIGHTS_FILE, cde_agents::OPTIMIZER_FILE] {
+        let bytes = std::fs::read(run_dir.join("checkpoints").join(latest.trim()).join("agent").join(file)).unwrap();
+        out.push_str(&format!("checkpoint {file} {:08x}\n", tensors_crc(&bytes)));
+    }
+    out
+}
+
+/// The CRC32C of a safetensors file's tensors, names and values, in name order (its header may
+/// list them in any order).
+fn tensors_crc(bytes: &[u8]) -> u32 {
+    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let mut tensors = file.tensors();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
+}
+
+/// Holds a run's fingerprint to `tests/fixtures/NAME.txt`, so a refactor of the loop that moves
+/// any logged number fails here, naming the rows. `CDE_WRITE_FINGERPRINTS=1` rewrites the fixture
+/// instead (a deliberate change; or a CPU whose GEMMs round differently), for the diff to show.
+fn assert_matches_fingerprint(run_dir: &Path, name: &str) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(format!("{name}.txt"));
+    let got = run_fingerprint(run_dir);
+    if std::env::var("CDE_WRITE_FINGERPRINTS").as_deref() == Ok("1") {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, &got).unwrap();
+        return;
+    }
+    let want = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; write it with CDE_WRITE_FINGERPRINTS=1", path.display()));
+    let moved: Vec<String> = want
+        .lines()
+        .zip(got.lines())
+        .filter(|(w, g)| w != g)
+        .map(|(w, g)| format!("  fixture: {w}\n  now:     {g}"))
+        .collect();
+    assert!(
+        moved.is_empty() && want.lines().count() == got.lines().count(),
+        "{} of the run's {} fingerprint lines moved against {} ({} lines there):\n{}\nIf deliberate, rerun with \
+         CDE_WRITE_FINGERPRINTS=1 and commit the fixture's diff",
+        moved.len(),
+        got.lines().count(),
+        path.display(),
+        want.lines().count(),
+        moved.join("\n")
+    );
+}
+
 #[test]
 fn bad_input_is_an_error_that_names_the_field_and_the_valid_values() {
     let output = run(&["train", "--task", "kettle"]);
@@ -140,6 +207,7 @@ fn a_tiny_run_writes_every_artifact_and_its_checkpoint_evaluates() {
     };
     assert!(summaries.iter().any(final_at_end), "the final evaluation's scalars are logged");
     assert_eq!(read_column(&run_dir.join("ee_positions.csv"), "frame").len(), 120);
+    assert_matches_fingerprint(&run_dir, "tiny_run");
 
     // Deployment: the checkpoint acts without any mask source.
     let output = run(&["eval", run_dir.to_str().unwrap(), "--episodes", "1", "--out", dir.path().join("eval").to_str().unwrap()]);

@@ -5,6 +5,7 @@ mod collection;
 mod common;
 mod determinism;
 mod dot_env;
+mod fingerprint;
 mod gate;
 mod learning;
 mod policy;

@@ -1,0 +1,183 @@
+//! Every built-in method's numbers, held bit for bit to a committed fixture.
+//!
+//! Each case builds an agent from a fixed seed on the CPU (flex), then records as exact bits:
+//! the collection-time intrinsic rewards and the explore and deploy actions on a fixed pair of
+//! observations, every metric of a few updates on fixed batches, the same acting numbers after
+//! the updates, and a CRC32C of the checkpoint's weights and of its optimizer state. A refactor of the
+//! agent (the update, the exploration methods, the acting API) must leave every one of them
+//! unchanged; the failure lists each (case, quantity) that moved.
+//!
+//! The numbers are those of this build on this CPU: the conv kernels' GEMM picks its SIMD path at
+//! run time, so a CPU with another instruction set (AVX-512 against AVX2, or another architecture)
+//! may round differently. A deliberate change of the numbers, or such a machine, regenerates the
+//! fixture with
+//!
+//! ```text
+//! CDE_WRITE_FINGERPRINTS=1 cargo test --workspace --release -- fingerprint
+//! ```
+//!
+//! and the diff of `tests/fixtures/fingerprints.txt` shows what changed. A change of the
+//! checkpoint's layout alone moves only the two `checkpoint/` lines.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use cde_agents::{Agent, AgentConfig, ConceptInput, DeviceKind, IntrinsicTiming, Method, burn_device};
+
+use crate::common::{random_batch, small_config};
+
+/// The agent's seed in every case.
+const SEED: u64 = 11;
+/// Updates per case, each on its own batch.
+const UPDATES: u64 = 3;
+/// Samples per update batch.
+const BATCH_SIZE: usize = 8;
+/// Observations acted on (and rewarded at collection) before and after the updates.
+const OBSERVATIONS: usize = 2;
+/// The env step the updates start at; acting uses the step after the last update.
+const FIRST_STEP: u64 = 50;
+/// Set to `1` to rewrite the fixture from this build instead of comparing with it.
+const WRITE_VAR: &str = "CDE_WRITE_FINGERPRINTS";
+
+fn fixture_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fingerprints.txt")
+}
+
+/// Every built-in method with the tests' small config, plus the settings that take other code
+/// paths through the update: rewards at update time, and CDE with its trunk beside c.
+fn cases() -> Vec<(String, AgentConfig)> {
+    let mut cases: Vec<(String, AgentConfig)> = Method::ALL.iter().map(|&m| (m.name().to_owned(), small_config(m))).collect();
+    for method in [Method::Rgbm, Method::Cde, Method::RgbDrnd] {
+        let config = AgentConfig { intrinsic_timing: IntrinsicTiming::Update, ..small_config(method) };
+        cases.push((format!("{method}+update-timing"), config));
+    }
+    let mut config = small_config(Method::Cde);
+    config.cde.input = ConceptInput::TrunkAndConcept;
+    cases.push(("cde+trunk-and-concept".to_owned(), config));
+    cases
+}
+
+/// The recorded quantities of one case, in order: (`case quantity`, bits as hex, value).
+struct Record(Vec<(String, String, String)>);
+
+impl Record {
+    fn f64(&mut self, case: &str, quantity: &str, value: f64) {
+        self.0.push((format!("{case} {quantity}"), format!("{:016x}", value.to_bits()), format!("{value:e}")));
+    }
+
+    fn f32s(&mut self, case: &str, quantity: &str, values: &[f32]) {
+        for (i, v) in values.iter().enumerate() {
+            self.0.push((format!("{case} {quantity}[{i}]"), format!("{:08x}", v.to_bits()), format!("{v:e}")));
+        }
+    }
+
+    fn u32(&mut self, case: &str, quantity: &str, value: u32) {
+        self.0.push((format!("{case} {quantity}"), format!("{value:08x}"), value.to_string()));
+    }
+}
+
+/// The collection-time rewards and both actions on the fixed observations, under `stage`.
+fn record_acting(record: &mut Record, case: &str, stage: &str, agent: &mut Agent, config: &AgentConfig, step: u64) {
+    let observations = random_batch(config, OBSERVATIONS, 1_000);
+    let masks = config.method.uses_masks().then_some(observations.obs_masks.as_slice());
+    let counts = config.method.uses_masks().then_some(observations.obs_clean_counts.as_slice());
+    let rewards = agent.collection_rewards(&observations.obs, masks, OBSERVATIONS, step).unwrap();
+    record.f32s(case, &format!("{stage}/collection_reward"), &rewards);
+    let explore = agent.act_batch(&observations.obs, masks, counts, OBSERVATIONS, step, false).unwrap();
+    record.f32s(case, &format!("{stage}/act_explore"), &explore);
+    let deploy = agent.act_batch(&observations.obs, masks, counts, OBSERVATIONS, step, true).unwrap();
+    record.f32s(case, &format!("{stage}/act_deploy"), &deploy);
+}
+
+fn record_case(record: &mut Record, case: &str, config: &AgentConfig) {
+    let device = burn_device(DeviceKind::Flex).unwrap();
+    let mut agent = Agent::new(config.clone(), &device, SEED).unwrap();
+    record_acting(record, case, "init", &mut agent, config, FIRST_STEP);
+    for i in 0..UPDATES {
+        let metrics = agent.update(&random_batch(config, BATCH_SIZE, i), FIRST_STEP + i).unwrap();
+        for (name, value) in metrics.iter() {
+            record.f64(case, &format!("update{i}/{name}"), value);
+        }
+    }
+    record_acting(record, case, "trained", &mut agent, config, FIRST_STEP + UPDATES);
+    let dir = tempfile::tempdir().unwrap();
+    agent.save(dir.path()).unwrap();
+    for (file, quantity) in [(cde_agents::WEIGHTS_FILE, "weights_crc32c"), (cde_agents::OPTIMIZER_FILE, "optimizer_crc32c")] {
+        record.u32(case, &format!("checkpoint/{quantity}"), tensors_crc(&std::fs::read(dir.path().join(file)).unwrap()));
+    }
+}
+
+/// The CRC32C of a safetensors file's tensors, names and values, in name order: the file's own
+/// bytes are no fingerprint, as its header may list the tensors in any order.
+fn tensors_crc(bytes: &[u8]) -> u32 {
+    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let mut tensors = file.tensors();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
+}
+
+fn render(record: &Record) -> String {
+    let mut text = String::from(
+        "# Bit fingerprints of every built-in method: cde-agents/tests/it/fingerprint.rs writes and checks them.\n\
+         # Regenerate deliberately: CDE_WRITE_FINGERPRINTS=1 cargo test --workspace --release -- fingerprint\n\
+         # case quantity bits value\n",
+    );
+    for (key, bits, value) in &record.0 {
+        writeln!(text, "{key} {bits} {value}").unwrap();
+    }
+    text
+}
+
+/// `case quantity` -> bits, from the fixture's text.
+fn parse(text: &str) -> BTreeMap<String, String> {
+    text.lines()
+        .filter(|line| !line.starts_with('#') && !line.trim().is_empty())
+        .map(|line| {
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            assert_eq!(fields.len(), 4, "fixture line {line:?} is not `case quantity bits value`");
+            (format!("{} {}", fields[0], fields[1]), fields[2].to_owned())
+        })
+        .collect()
+}
+
+#[test]
+fn every_built_in_method_matches_its_committed_fingerprint() {
+    let mut record = Record(Vec::new());
+    for (case, config) in cases() {
+        record_case(&mut record, &case, &config);
+    }
+    let path = fixture_path();
+    if std::env::var(WRITE_VAR).as_deref() == Ok("1") {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, render(&record)).unwrap();
+        println!("wrote {} ({} quantities)", path.display(), record.0.len());
+        return;
+    }
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|err| panic!("reading {}: {err}; write it with {WRITE_VAR}=1", path.display()));
+    let expected = parse(&text);
+    let mut moved = Vec::new();
+    let mut seen = BTreeMap::new();
+    for (key, bits, value) in &record.0 {
+        seen.insert(key.clone(), ());
+        match expected.get(key) {
+            Some(want) if want == bits => {}
+            Some(want) => moved.push(format!("  {key}: fixture bits {want}, now {bits} ({value})")),
+            None => moved.push(format!("  {key}: new, not in the fixture ({value})")),
+        }
+    }
+    for key in expected.keys().filter(|k| !seen.contains_key(*k)) {
+        moved.push(format!("  {key}: in the fixture, no longer produced"));
+    }
+    assert!(
+        moved.is_empty(),
+        "{} of {} fingerprinted quantities moved against {}:\n{}\n\
+         If the change is deliberate (or this CPU rounds its GEMMs differently), regenerate with \
+         {WRITE_VAR}=1 cargo test --workspace --release -- fingerprint, and commit the fixture's diff",
+        moved.len(),
+        record.0.len(),
+        path.display(),
+        moved.join("\n")
+    );
+}
