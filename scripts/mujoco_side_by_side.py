@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Side-by-side check of CDE-rs's wrist camera against MuJoCo (issue #17, part 3).
+"""Side-by-side check of CDE-rs's wrist camera against MuJoCo.
 
 For frames along each scripted solve, exported by cde-envs' `export_solve` example (joint angles,
 finger openings, task-object joint, our camera pose, our 84x84 RGB and object ids), this sets the
@@ -7,7 +7,7 @@ same configuration in Gymnasium-Robotics' FrankaKitchen-v1 (1.4.2) or robosuite'
 Panda), runs mj_forward, renders the wrist camera at 84x84 with RGB and MuJoCo's segmentation, and
 compares the concept object's mask with ours.
 
-Usage (from the workspace root; the Python stack is the peers' one, ../shared/peers/README.md):
+Usage (from the workspace root, with a Python that has mujoco, gymnasium-robotics 1.4.2 and robosuite 1.5.2):
 
     export CARGO_TARGET_DIR=$HOME/.cache/cde-rs/target-vis
     cargo run --release -p cde-envs --example export_solve -- --task all --out target/mujoco_check

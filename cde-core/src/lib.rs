@@ -6,8 +6,9 @@
 //! agent is given (possibly noisy) concept masks, frame stacking, DrQ-v2 schedules, the u8 replay
 //! buffer with n-step sampling and crash-safe episode files, and the run configuration.
 //!
-//! It never links Burn, Rapier or wgpu: a researcher can plug in a new env or exploration method
-//! by depending on this crate alone.
+//! It never links Burn, Rapier or wgpu: a researcher can plug in a new env (or a new mask source)
+//! by depending on this crate alone. A new exploration method needs `cde-agents` too, whose
+//! `Exploration` trait it implements on the agent's tensors.
 //!
 //! ```
 //! use cde_core::{Action, Mask, TaskSpec};

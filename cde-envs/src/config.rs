@@ -98,7 +98,7 @@ pub enum RenderQuality {
     /// tiles, ceramic).
     #[default]
     Textured,
-    /// One fixed light and flat colours: the look of CDE-rs before textures (issue 17), for
+    /// One fixed light and flat colours: the look of CDE-rs before textures, for
     /// comparing with earlier runs. It renders at about the same cost (within the timing noise).
     Flat,
 }

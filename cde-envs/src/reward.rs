@@ -3,7 +3,7 @@
 //! Both read the privileged state the scripted policies read: the tool point, the concept object's
 //! grasp point and the task coordinate. The dense reward ([`Shaping::Dense`]) is a tool for
 //! checking a training pipeline, never the paper's setting; the measures are for logging how far
-//! an agent's exploration got (issue 13).
+//! an agent's exploration got, which shows in the curves long before any success does.
 //!
 //! [`Shaping::Dense`]: crate::Shaping::Dense
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Throughput of cde_rs's Gymnasium envs, the wrist image every step.
 
-Counterpart of ../shared/peers/kitchen_fps.py (FrankaKitchen-v1 on MuJoCo) and printing the same
-JSON fields: one line per run and a summary line, with `steps_per_s` (wall clock) and
+It prints the JSON fields of its MuJoCo counterpart, which steps FrankaKitchen-v1 the same way:
+one line per run and a summary line, with `steps_per_s` (wall clock) and
 `steps_per_cpu_s` (per CPU-second of the process, all threads: rayon's physics workers and the
 renderer's, lavapipe's without a GPU), the per-core figure to compare on a shared machine.
 

@@ -117,8 +117,8 @@ impl TrainConfig {
         let mut config: TrainConfig =
             cde_core::parse_toml_with_overrides(&text, overrides).map_err(|e| origins.core_error(e))?;
         // A run's config.toml holds every field. One without `env.camera.render_quality` was
-        // written before the textured look existed (issue 17), so the run was trained in the flat
-        // look and continues in it.
+        // written before the textured look (the field came with it), so the run was trained in
+        // the flat look and continues in it.
         let camera = table.get("env").and_then(|env| env.get("camera"));
         if camera.is_none_or(|camera| camera.get("render_quality").is_none()) {
             config.env.camera.render_quality = RenderQuality::Flat;

@@ -48,7 +48,7 @@
 //!   distribution of the one draw an agent sees and the mean's expectation is the same as with one
 //!   draw; but a source draws its detection outcome once per episode, so one draw over 64 episodes
 //!   leaves a standard error of 0.02 to 0.04 on Microwave, Switch and Cabinet (the numbers at rollout
-//!   seeds 777 and 424242 that looked 0.04 to 0.09 low in issue 12 were within two such errors),
+//!   seeds 777 and 424242 that once looked 0.04 to 0.09 low were within two such errors),
 //!   while the spread between trajectories is small (about 0.05 per episode).
 //! - **Statistic**: the mean IoU over frames with the object in view, pooled over episodes and
 //!   draws, with its standard error over recorded episodes, the independent unit
@@ -58,7 +58,7 @@
 //! [`VlmPreset::CALIBRATION_TOLERANCE`] on that set; `cargo xtask iou --calibrate` re-runs it and
 //! prints the severities to paste into [`VlmPreset::for_task`] (about 9 minutes on 2 idle cores,
 //! the bisection's passes over 64 episodes x 48 draws dominating; over 10 minutes when the cores
-//! are shared). The shipped severities come from the fit of issue 6 on these rollouts, sizes and
+//! are shared). The shipped severities come from the first such fit, on these rollouts, sizes and
 //! draw count (fitted IoU microwave 0.229, knob 0.008, switch 0.655, cabinet 0.169, lift 0.910),
 //! whose source was seeded with the raw seed and redrew every copy of an episode: the same
 //! distribution of errors, other random numbers. On held-out rollout seeds, by `cargo xtask iou`'s

@@ -48,7 +48,7 @@ const CUBE_FRICTION: f32 = 1.0;
 /// Success: cube centre above the table top by this much (m) [RS-lift _check_success].
 const SUCCESS_LIFT_M: f32 = 0.04;
 /// Largest target displacement per step (m): 0.03, not robosuite OSC_POSITION's 0.05 m per
-/// policy step [RS14 osc_position.json], measured (issue 12 item 4; 10 ms physics steps, 2 solver substeps,
+/// policy step [RS14 osc_position.json], measured (10 ms physics steps, 2 solver substeps,
 /// scripted solve on seeds 0-19): at 0.03 every seed grasps, lifts and still holds the cube at
 /// the end of the episode (first success at step 18-27, mean 21.9); at 0.05, on seed 6 the hand
 /// swings 2 cm sideways past its pre-grasp point and the closing fingers then squeeze the cube

@@ -3,7 +3,7 @@
 //! lavapipe (Mesa 22.3, the CI's Vulkan driver) inlines the uniform values that decide a branch or
 //! the end of a loop, and compiles the shader again at every bind of its uniform block. A loop to a
 //! uniform light count made every rendered step 33x slower on a cold Mesa shader cache (70 against
-//! 2.1 CPU-ms, issue 17), while a warm cache hid most of it. No render test can see that without
+//! 2.1 CPU-ms, measured when the scene got its model lights), while a warm cache hid most of it. No render test can see that without
 //! timing, so this reads the shader's control flow the way lavapipe does: an `if`, a `switch` or a
 //! loop exit whose condition is computed from uniform loads and constants only (through locals,
 //! such as a loop counter, and function arguments) is one lavapipe inlines. A condition that also
