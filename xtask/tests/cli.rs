@@ -106,8 +106,9 @@ fn assert_matches_fingerprint(run_dir: &Path, name: &str) {
         .collect();
     assert!(
         moved.is_empty() && want.lines().count() == got.lines().count(),
-        "{} of the run's {} fingerprint lines moved against {} ({} lines there):\n{}\nIf deliberate, rerun with \
-         CDE_WRITE_FINGERPRINTS=1 and commit the fixture's diff",
+        "{} of the run's {} fingerprint lines moved against {} ({} lines there):\n{}\nIf deliberate (or this CPU \
+         rounds its GEMMs differently from the one that wrote it), rerun with CDE_WRITE_FINGERPRINTS=1 and commit the \
+         fixture's diff",
         moved.len(),
         got.lines().count(),
         path.display(),

@@ -117,11 +117,31 @@ fn tensors_crc(bytes: &[u8]) -> u32 {
     tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
 }
 
+/// The instruction sets the GEMM kernels choose between, as this CPU has them: numbers written on
+/// a CPU with other ones may differ in their last bits.
+fn simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return "x86_64+avx512f";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "x86_64+avx2+fma";
+        }
+    }
+    std::env::consts::ARCH
+}
+
+/// The fixture's line naming the CPU it was written on.
+const CPU_LINE: &str = "# cpu: ";
+
 fn render(record: &Record) -> String {
-    let mut text = String::from(
+    let mut text = format!(
         "# Bit fingerprints of every built-in method: cde-agents/tests/it/fingerprint.rs writes and checks them.\n\
          # Regenerate deliberately: CDE_WRITE_FINGERPRINTS=1 cargo test --workspace --release -- fingerprint\n\
+         {CPU_LINE}{}\n\
          # case quantity bits value\n",
+        simd_level()
     );
     for (key, bits, value) in &record.0 {
         writeln!(text, "{key} {bits} {value}").unwrap();
@@ -157,6 +177,7 @@ fn every_built_in_method_matches_its_committed_fingerprint() {
     let text = std::fs::read_to_string(&path)
         .unwrap_or_else(|err| panic!("reading {}: {err}; write it with {WRITE_VAR}=1", path.display()));
     let expected = parse(&text);
+    let written_on = text.lines().find_map(|line| line.strip_prefix(CPU_LINE)).unwrap_or("an unnamed CPU");
     let mut moved = Vec::new();
     let mut seen = BTreeMap::new();
     for (key, bits, value) in &record.0 {
@@ -172,12 +193,13 @@ fn every_built_in_method_matches_its_committed_fingerprint() {
     }
     assert!(
         moved.is_empty(),
-        "{} of {} fingerprinted quantities moved against {}:\n{}\n\
+        "{} of {} fingerprinted quantities moved against {} (written on {written_on}, this CPU is {}):\n{}\n\
          If the change is deliberate (or this CPU rounds its GEMMs differently), regenerate with \
          {WRITE_VAR}=1 cargo test --workspace --release -- fingerprint, and commit the fixture's diff",
         moved.len(),
         record.0.len(),
         path.display(),
+        simd_level(),
         moved.join("\n")
     );
 }
