@@ -55,3 +55,20 @@ mod tests {
         assert!(burn_device(DeviceKind::Wgpu).unwrap_err().to_string().contains("`wgpu` feature"));
     }
 }
+
+/// The instruction sets this CPU offers the CPU kernels' GEMMs, which pick their SIMD path at run
+/// time: `x86_64+avx512f`, `x86_64+avx2+fma`, or the architecture. Two CPUs of one level round
+/// alike; across levels a run's numbers may differ in their last bits (the fingerprint tests and
+/// benchmark reports name it).
+pub fn simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return "x86_64+avx512f";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "x86_64+avx2+fma";
+        }
+    }
+    std::env::consts::ARCH
+}

@@ -78,7 +78,7 @@ pub use config::{
     GateSource, IntrinsicTiming, Method, PixelRewardConfig, RewardFrame,
 };
 pub use cde_core::DeviceKind;
-pub use device::burn_device;
+pub use device::{burn_device, simd_level};
 pub use drqv2::{ACTION_BOUND, Encoder, EncoderConfig, Features, actor_loss, critic_loss, sample_action, td_target};
 pub use encoder_grad::EncoderTape;
 pub use error::{Error, Result};

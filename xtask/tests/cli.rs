@@ -86,33 +86,66 @@ fn tensors_crc(bytes: &[u8]) -> u32 {
     tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
 }
 
+/// The fixture's first line: the SIMD level of the CPU that wrote it ([`cde_agents::simd_level`]).
+const CPU_LINE: &str = "# cpu: ";
+
+/// Columns that count (frames, steps, episodes, rows): the same on every CPU.
+const COUNTS: [&str; 7] = ["frame", "step", "episode", "episode_length", "buffer_size", "episodes", "final"];
+
+/// A fingerprint line as a CPU of another SIMD level must reproduce it: file, row, column names
+/// and the counting columns; the learner's numbers may differ there in their last bits and then
+/// steer the arm elsewhere.
+fn structure(line: &str) -> String {
+    let mut tokens = line.split_whitespace();
+    let head: Vec<String> = tokens.by_ref().take(2).map(str::to_owned).collect();
+    let checkpoint = head[0] == "checkpoint";
+    let cells = tokens.map(|cell| match cell.split_once('=') {
+        Some((column, value)) if COUNTS.contains(&column) => format!("{column}={value}"),
+        Some((column, _)) => column.to_owned(),
+        None if checkpoint => String::new(),
+        None => cell.to_owned(),
+    });
+    head.into_iter().chain(cells).collect::<Vec<_>>().join(" ")
+}
+
 /// Holds a run's fingerprint to `tests/fixtures/NAME.txt`, so a refactor of the loop that moves
 /// any logged number fails here, naming the rows. `CDE_WRITE_FINGERPRINTS=1` rewrites the fixture
-/// instead (a deliberate change; or a CPU whose GEMMs round differently), for the diff to show.
+/// instead (a deliberate change), for the diff to show. On a CPU of another SIMD level than the
+/// fixture's it says so and compares the structure and the counts only (cde-agents'
+/// fingerprint test holds the learner's numbers to a tolerance there).
 fn assert_matches_fingerprint(run_dir: &Path, name: &str) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(format!("{name}.txt"));
     let got = run_fingerprint(run_dir);
+    let cpu = cde_agents::simd_level();
     if std::env::var("CDE_WRITE_FINGERPRINTS").as_deref() == Ok("1") {
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-        std::fs::write(&path, &got).unwrap();
+        std::fs::write(&path, format!("{CPU_LINE}{cpu}\n{got}")).unwrap();
         return;
     }
-    let want = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; write it with CDE_WRITE_FINGERPRINTS=1", path.display()));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}; write it with CDE_WRITE_FINGERPRINTS=1", path.display()));
+    let written_on = text.lines().next().and_then(|line| line.strip_prefix(CPU_LINE)).unwrap_or("an unnamed CPU");
+    let want: Vec<&str> = text.lines().filter(|line| !line.starts_with('#')).collect();
+    let same_cpu = written_on == cpu;
+    if !same_cpu {
+        eprintln!(
+            "fingerprint: {} was written on {written_on}, this CPU is {cpu}: comparing the rows' structure and counts only",
+            path.display()
+        );
+    }
     let moved: Vec<String> = want
-        .lines()
+        .iter()
         .zip(got.lines())
-        .filter(|(w, g)| w != g)
+        .filter(|(w, g)| if same_cpu { *w != g } else { structure(w) != structure(g) })
         .map(|(w, g)| format!("  fixture: {w}\n  now:     {g}"))
         .collect();
     assert!(
-        moved.is_empty() && want.lines().count() == got.lines().count(),
-        "{} of the run's {} fingerprint lines moved against {} ({} lines there):\n{}\nIf deliberate (or this CPU \
-         rounds its GEMMs differently from the one that wrote it), rerun with CDE_WRITE_FINGERPRINTS=1 and commit the \
-         fixture's diff",
+        moved.is_empty() && want.len() == got.lines().count(),
+        "{} of the run's {} fingerprint lines moved against {} ({} lines there, written on {written_on}, this CPU \
+         {cpu}):\n{}\nIf deliberate, rerun with CDE_WRITE_FINGERPRINTS=1 and commit the fixture's diff",
         moved.len(),
         got.lines().count(),
         path.display(),
-        want.lines().count(),
+        want.len(),
         moved.join("\n")
     );
 }

@@ -7,10 +7,11 @@
 //! agent (the update, the exploration methods, the acting API) must leave every one of them
 //! unchanged; the failure lists each (case, quantity) that moved.
 //!
-//! The numbers are those of this build on this CPU: the conv kernels' GEMM picks its SIMD path at
-//! run time, so a CPU with another instruction set (AVX-512 against AVX2, or another architecture)
-//! may round differently. A deliberate change of the numbers, or such a machine, regenerates the
-//! fixture with
+//! The numbers are those of this build on the CPU that wrote them: the conv kernels' GEMM picks
+//! its SIMD path at run time, so a CPU with another instruction set (AVX-512 against AVX2, or
+//! another architecture) may round differently. On such a CPU the test says so and holds every
+//! value to 1e-3 relative instead (round-off moves them by about 1e-6; a change of the algorithm
+//! by far more). A deliberate change of the numbers regenerates the fixture with
 //!
 //! ```text
 //! CDE_WRITE_FINGERPRINTS=1 cargo test --workspace --release -- fingerprint
@@ -23,7 +24,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use cde_agents::{Agent, AgentConfig, ConceptInput, DeviceKind, IntrinsicTiming, Method, burn_device};
+use cde_agents::{Agent, AgentConfig, ConceptInput, DeviceKind, IntrinsicTiming, Method, burn_device, simd_level};
 
 use crate::common::{random_batch, small_config};
 
@@ -117,21 +118,6 @@ fn tensors_crc(bytes: &[u8]) -> u32 {
     tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
 }
 
-/// The instruction sets the GEMM kernels choose between, as this CPU has them: numbers written on
-/// a CPU with other ones may differ in their last bits.
-fn simd_level() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            return "x86_64+avx512f";
-        }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            return "x86_64+avx2+fma";
-        }
-    }
-    std::env::consts::ARCH
-}
-
 /// The fixture's line naming the CPU it was written on.
 const CPU_LINE: &str = "# cpu: ";
 
@@ -149,16 +135,28 @@ fn render(record: &Record) -> String {
     text
 }
 
-/// `case quantity` -> bits, from the fixture's text.
-fn parse(text: &str) -> BTreeMap<String, String> {
+/// `case quantity` -> (bits, value), from the fixture's text.
+fn parse(text: &str) -> BTreeMap<String, (String, String)> {
     text.lines()
         .filter(|line| !line.starts_with('#') && !line.trim().is_empty())
         .map(|line| {
             let fields: Vec<&str> = line.split_whitespace().collect();
             assert_eq!(fields.len(), 4, "fixture line {line:?} is not `case quantity bits value`");
-            (format!("{} {}", fields[0], fields[1]), fields[2].to_owned())
+            (format!("{} {}", fields[0], fields[1]), (fields[2].to_owned(), fields[3].to_owned()))
         })
         .collect()
+}
+
+/// On a CPU of another SIMD level than the fixture's, values are held to this relative distance
+/// (float32 round-off through three updates moves them by about 1e-6) and the checkpoint CRCs,
+/// which any last bit moves, are not compared.
+const OTHER_CPU_RELATIVE_TOLERANCE: f64 = 1e-3;
+
+fn close(want: &str, got: &str) -> bool {
+    match (want.parse::<f64>(), got.parse::<f64>()) {
+        (Ok(w), Ok(g)) => (w - g).abs() <= OTHER_CPU_RELATIVE_TOLERANCE * w.abs().max(g.abs()).max(1e-3),
+        _ => want == got,
+    }
 }
 
 #[test]
@@ -178,13 +176,24 @@ fn every_built_in_method_matches_its_committed_fingerprint() {
         .unwrap_or_else(|err| panic!("reading {}: {err}; write it with {WRITE_VAR}=1", path.display()));
     let expected = parse(&text);
     let written_on = text.lines().find_map(|line| line.strip_prefix(CPU_LINE)).unwrap_or("an unnamed CPU");
+    let same_cpu = written_on == simd_level();
+    if !same_cpu {
+        eprintln!(
+            "fingerprint: {} was written on {written_on}, this CPU is {}: comparing values to {OTHER_CPU_RELATIVE_TOLERANCE:e} \
+             relative instead of bit for bit, checkpoint CRCs not compared",
+            path.display(),
+            simd_level()
+        );
+    }
     let mut moved = Vec::new();
     let mut seen = BTreeMap::new();
     for (key, bits, value) in &record.0 {
         seen.insert(key.clone(), ());
         match expected.get(key) {
-            Some(want) if want == bits => {}
-            Some(want) => moved.push(format!("  {key}: fixture bits {want}, now {bits} ({value})")),
+            Some((want, _)) if want == bits => {}
+            Some(_) if !same_cpu && key.contains(" checkpoint/") => {}
+            Some((_, want_value)) if !same_cpu && close(want_value, value) => {}
+            Some((want, want_value)) => moved.push(format!("  {key}: fixture {want} ({want_value}), now {bits} ({value})")),
             None => moved.push(format!("  {key}: new, not in the fixture ({value})")),
         }
     }
