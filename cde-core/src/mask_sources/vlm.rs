@@ -209,9 +209,9 @@ impl VlmPreset {
         let (profile, severity) = match task.id {
             "microwave" => (
                 VlmErrorProfile { miss: 0.2, wrong_object: 0.1, oversegment: 0.7, region_max_area_ratio: 30.0, ..base },
-                0.7891,
+                0.7734,
             ),
-            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 1.0),
+            "knob" => (VlmErrorProfile { miss: 0.45, wrong_object: 0.55, region_max_area_ratio: 3.0, ..base }, 0.9844),
             // Wide boundary errors: the fitted severity is low, and the base's 2 px bound would
             // scale to under half a pixel there and round every boundary error to zero. On the
             // env's switch (about 19 x 19 pixels) a one-pixel error costs a quarter of the IoU.
@@ -224,11 +224,11 @@ impl VlmPreset {
                     region_max_area_ratio: 6.0,
                     ..base
                 },
-                0.2383,
+                0.1973,
             ),
             "cabinet" => (
                 VlmErrorProfile { miss: 0.15, wrong_object: 0.3, oversegment: 0.55, region_max_area_ratio: 20.0, ..base },
-                0.9531,
+                0.8672,
             ),
             // Boundary errors dominate: a one-pixel error costs the cube a quarter of its IoU, so
             // the paper's 0.910 leaves room for little else; detection errors, drift and track
