@@ -57,6 +57,7 @@ mod drqv2;
 mod encoder_grad;
 mod error;
 mod exploration;
+mod flops;
 mod init;
 mod metrics;
 mod params;
@@ -86,6 +87,7 @@ pub use exploration::{
     CollectionInput, Drnd, Exploration, ExplorationInput, ExplorationOutput, PixelReward, ReconstructionLoss,
     ReconstructionReward, drnd_bonus,
 };
+pub use flops::{UpdateFlops, update_flops};
 pub use init::orthogonal;
 pub use metrics::{Metrics, names};
 pub use params::{HostTensor, soft_update};

@@ -27,8 +27,10 @@ macro_rules! use_mimalloc {
 }
 
 mod clock;
+mod peak;
 
 pub use clock::{process_cpu_time, thread_cpu_time};
+pub use peak::{FmaPeak, fma_peak};
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};

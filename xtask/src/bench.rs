@@ -5,12 +5,17 @@
 //! ```text
 //! xtask bench --device flex,wgpu --batch 256,64 --method rgb,cde --threads 16
 //! xtask bench --device wgpu --require-gpu --project      # fail on a software adapter; project paper runs
+//! xtask bench --cases peak,update --threads 2              # GFLOP per CPU-second against the FMA peak
 //! ```
+//!
+//! An update line carries the update's FLOPs as cde-agents counts them (`update_flops`: the
+//! multiply-adds of every conv and linear layer, forward and backward, times 2) and the rate,
+//! `gflop_per_cpu_s`; with the `peak` case, also `of_fma_peak`, that rate over one core's.
 
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use cde_agents::{DeviceKind, Method, burn_device};
+use cde_agents::{AgentConfig, DeviceKind, Method, burn_device, update_flops};
 use cde_bench::cases::{self, ActCase, EncoderCase, EnvBatchCase, Timing, UpdateCase};
 use cde_render::{Renderer, RendererBuilder};
 use clap::{Args, ValueEnum};
@@ -27,6 +32,9 @@ pub enum Case {
     Act,
     /// `--envs` envs of `--task` stepped and rendered together (physics + one render batch).
     Env,
+    /// One core's FMA peak (GFLOP per CPU-second), measured first; the update lines then say
+    /// which fraction of it they reach.
+    Peak,
 }
 
 /// The flags of `xtask bench`.
@@ -45,7 +53,7 @@ pub struct BenchArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Which cases to time, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "update,encoder,act,env")]
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "peak,update,encoder,act,env")]
     pub cases: Vec<Case>,
     /// Timed iterations per case.
     #[arg(long, default_value_t = 10)]
@@ -113,6 +121,19 @@ pub fn run(args: &BenchArgs) -> Result<Vec<Value>> {
     };
     let threads = rayon::current_num_threads();
     let mut results = Vec::new();
+    // One thread's FLOPs per CPU-second is the peak of every thread (the same cores), so one
+    // measurement on this thread stands for the pool.
+    let peak = args.cases.contains(&Case::Peak).then(|| {
+        let peak = cde_bench::fma_peak();
+        let line = json!({
+            "case": "fma_peak", "isa": peak.isa, "threads": threads, "gflop_per_cpu_s": peak.gflop_per_cpu_s,
+            "gflop_per_s_all_threads": peak.gflop_per_cpu_s * threads as f64,
+            "note": "12 independent FMA chains on one thread, timed on its CPU clock; an FMA counts 2 FLOPs",
+        });
+        println!("{line}");
+        results.push(line);
+        peak.gflop_per_cpu_s
+    });
     for &kind in &devices {
         let device = burn_device(kind).with_context(|| format!("opening the {kind} device"))?;
         let adapter = adapter_name(kind, renderer.as_deref());
@@ -133,7 +154,9 @@ pub fn run(args: &BenchArgs) -> Result<Vec<Value>> {
                 for &batch in &args.batch {
                     let mut case = UpdateCase::new(method, &device, batch)?;
                     let timing = cases::time(args.warmup, args.iters, || case.run().map(drop))?;
-                    print(json!({"case": "update", "method": method.to_string(), "batch": batch}), timing, &mut results);
+                    let mut line = json!({"case": "update", "method": method.to_string(), "batch": batch});
+                    add_flops(&mut line, &AgentConfig::for_method(method), batch, &timing, peak);
+                    print(line, timing, &mut results);
                 }
             }
             if args.cases.contains(&Case::Act) {
@@ -178,6 +201,20 @@ pub fn run(args: &BenchArgs) -> Result<Vec<Value>> {
         }
     }
     Ok(results)
+}
+
+/// Adds `gflop` (one update, counted) and `gflop_per_cpu_s` to an update line, and `of_fma_peak`
+/// when the peak was measured; nothing for a method the count leaves out (DRND).
+fn add_flops(line: &mut Value, config: &AgentConfig, batch: usize, timing: &Timing, peak: Option<f64>) {
+    let Some(flops) = update_flops(config, batch) else { return };
+    let gflop = flops.total() as f64 / 1e9;
+    let rate = gflop / timing.cpu_s_per_iter().max(1e-12);
+    let fields = line.as_object_mut().expect("a JSON object");
+    fields.insert("gflop".into(), json!(gflop));
+    fields.insert("gflop_per_cpu_s".into(), json!(rate));
+    if let Some(peak) = peak {
+        fields.insert("of_fma_peak".into(), json!(rate / peak));
+    }
 }
 
 /// What a device runs on: the wgpu adapter as cde-render picks it (a GPU before a software
@@ -252,5 +289,22 @@ mod tests {
         assert!((lines[0]["paper_table_h"].as_f64().unwrap() - 175.0 * hours).abs() < 1e-6);
         // Without an act timing for the method there is nothing to project.
         assert!(projection(&results[..1]).is_empty());
+    }
+
+    #[test]
+    fn update_lines_carry_the_counted_flops_and_their_rate() {
+        let timing = Timing { iters: 4, wall: std::time::Duration::from_secs(2), cpu: std::time::Duration::from_secs(4) };
+        let config = AgentConfig::for_method(Method::Rgb);
+        let mut line = json!({"case": "update"});
+        add_flops(&mut line, &config, 64, &timing, Some(50.0));
+        let gflop = update_flops(&config, 64).unwrap().total() as f64 / 1e9;
+        assert_eq!(line["gflop"].as_f64(), Some(gflop));
+        // 1 CPU-s per update.
+        assert!((line["gflop_per_cpu_s"].as_f64().unwrap() - gflop).abs() < 1e-9);
+        assert!((line["of_fma_peak"].as_f64().unwrap() - gflop / 50.0).abs() < 1e-9);
+        // DRND is not counted: no fields rather than a wrong figure.
+        let mut line = json!({"case": "update"});
+        add_flops(&mut line, &AgentConfig::for_method(Method::RgbDrnd), 64, &timing, None);
+        assert!(line.get("gflop").is_none());
     }
 }
