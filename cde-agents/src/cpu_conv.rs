@@ -1,6 +1,7 @@
 //! The encoder's convolutions on the CPU, forward and backward, as plain slice code: im2col and one
 //! GEMM per sample (the `gemm` crate burn-flex itself uses, with its AVX-512 kernels switched on),
-//! parallel over the batch with rayon.
+//! parallel over the batch with rayon. The encoder's convs run channels-last (`[B, H, W, C]`, see
+//! [`forward_relu`]); the decoder's transposed convs channel-major (`[B, C, H, W]`).
 //!
 //! # Why
 //! The encoder is most of a DrQ-v2 update (4 convs over 9x84x84 frames, 21.6 GFLOP per forward
@@ -8,9 +9,9 @@
 //! runs the im2col over the whole batch at once, builds its conv gradients as further convs or
 //! transposed convs with a scalar col2im, and allocates a fresh 55 MB tensor for every step in
 //! between. Written for exactly this case (valid padding, square kernel, no dilation, no groups,
-//! bias, ReLU fused) the forward is one `[C_out, C_in*k*k] x [C_in*k*k, H'W']` product per sample
+//! bias, ReLU fused) the forward is one `[H'W', k*k*C_in] x [k*k*C_in, C_out]` product per sample
 //! whose im2col matrix (1.5 MB) stays in cache, and the backward per sample is the weight
-//! gradient `g cols^T`, the column gradient `W^T g` and a col2im.
+//! gradient `cols^T g`, the column gradient `g W` and a col2im.
 //!
 //! The math is Burn's own: [`crate::drqv2::Encoder`] uses these kernels on the flex device and
 //! Burn's tensor ops on every other device, and `encoder_grad::tests` checks both against Burn's
@@ -82,31 +83,62 @@ impl ConvGeometry {
     }
 }
 
-/// `relu(conv(x) + bias)` for a batch of samples `x` (`[B, C_in, H, W]` flattened), returning
-/// `[B, C_out, H', W']` flattened. `weight` is `[C_out, C_in, k, k]` flattened.
+/// `relu(conv(x) + bias)` for a batch of channels-last samples `x` (`[B, H, W, C_in]` flattened),
+/// returning `[B, H', W', C_out]` flattened. `weight` is PyTorch's `[C_out, C_in, k, k]` flattened.
+///
+/// Channels-last keeps the GEMM's inner dimension contiguous on both sides: the im2col matrix is
+/// `[H'W', k·k·C_in]` (each position's taps in one row, `k` runs of `k·C_in` floats copied from the
+/// input), and the product `[H'W', K] x [K, C_out]` writes the output in place. Laid out channel-
+/// major instead (`[K, H'W']`), the `gemm` crate has to repack the im2col matrix for every sample
+/// and reaches about 60 % of the rate (measured on AVX2: 43-54 against 73-91 GFLOP per CPU-s).
 pub(crate) fn forward_relu(geometry: ConvGeometry, x: &[f32], weight: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
     let batch = x.len() / geometry.in_len();
     assert_eq!(x.len(), batch * geometry.in_len(), "conv input is not a whole number of samples");
     assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
-    let (c_out, k, p, pitch) = (geometry.c_out, geometry.taps(), geometry.positions(), geometry.cols_pitch());
+    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
+    let weight = taps_last(weight, geometry);
     let mut y = vec![0f32; batch * geometry.out_len()];
-    y.par_chunks_mut(geometry.out_len()).zip(x.par_chunks(geometry.in_len())).for_each_init(
-        || (vec![0f32; k * pitch], vec![0f32; c_out * pitch]),
-        |(cols, out), (y_b, x_b)| {
-            im2col(geometry, x_b, cols, pitch);
-            gemm_into(out, Layout::row_major(c_out, pitch), false, weight, Layout::row_major(c_out, k), cols, Layout::row_major(k, pitch));
-            for (channel, (row, out)) in y_b.chunks_mut(p).zip(out.chunks(pitch)).enumerate() {
-                let b = bias.map_or(0.0, |b| b[channel]);
-                row.iter_mut().zip(out).for_each(|(v, &o)| *v = (o + b).max(0.0));
+    y.par_chunks_mut(geometry.out_len()).zip(x.par_chunks(geometry.in_len())).for_each(|(y_b, x_b)| {
+        with_scratch(|[cols, _]| {
+            // Every element is written by the im2col: no zeroing needed.
+            cols.resize(p * k, 0.0);
+            im2col_hwc(geometry, x_b, cols);
+            // y[p, o] = sum_t cols[p, t] W[o, t]: [C_out, K] x [K, P] into a column-major [C_out, P].
+            let out = Layout { rows: c_out, cols: p, row_stride: 1, col_stride: c_out };
+            let cols_t = Layout { rows: k, cols: p, row_stride: 1, col_stride: k };
+            gemm_into(y_b, out, false, &weight, Layout::row_major(c_out, k), cols, cols_t);
+            for position in y_b.chunks_exact_mut(c_out) {
+                match bias {
+                    Some(bias) => position.iter_mut().zip(bias).for_each(|(v, &b)| *v = (*v + b).max(0.0)),
+                    None => position.iter_mut().for_each(|v| *v = v.max(0.0)),
+                }
             }
-        },
-    );
+        });
+    });
     y
 }
 
-/// The gradients of [`forward_relu`] given its input `x`, its output `y` and the gradient of the
-/// loss with respect to `y`: `(dW, db, dx)`, with `dx` only when `input_gradient` (the first conv's
-/// pixels need none).
+thread_local! {
+    /// Two scratch buffers per thread, kept between calls: a batch-64 update would otherwise
+    /// allocate and zero about 30 MB of im2col matrices per layer.
+    static SCRATCH: std::cell::RefCell<[Vec<f32>; 2]> = const { std::cell::RefCell::new([Vec::new(), Vec::new()]) };
+}
+
+/// Runs `f` with this thread's two scratch buffers (fresh ones should the thread's be in use).
+/// Their contents are whatever the last user left: `f` sizes and overwrites them.
+fn with_scratch<R>(f: impl FnOnce([&mut Vec<f32>; 2]) -> R) -> R {
+    SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
+        Ok(mut buffers) => {
+            let [first, second] = &mut *buffers;
+            f([first, second])
+        }
+        Err(_) => f([&mut Vec::new(), &mut Vec::new()]),
+    })
+}
+
+/// The gradients of [`forward_relu`] given its (channels-last) input `x`, its output `y` and the
+/// gradient of the loss with respect to `y`: `(dW, db, dx)`, `dW` in PyTorch's `[C_out, C_in, k,
+/// k]` and `dx` channels-last, only when `input_gradient` (the first conv's pixels need none).
 pub(crate) fn backward_relu(
     geometry: ConvGeometry,
     x: &[f32],
@@ -120,25 +152,116 @@ pub(crate) fn backward_relu(
     assert_eq!(y.len(), batch * geometry.out_len(), "conv output size");
     assert_eq!(grad_y.len(), y.len(), "conv output gradient size");
     assert_eq!(weight.len(), geometry.weight_len(), "conv weight size");
-    let (c_out, k, p, pitch) = (geometry.c_out, geometry.taps(), geometry.positions(), geometry.cols_pitch());
+    let (c_out, k, p) = (geometry.c_out, geometry.taps(), geometry.positions());
     let (in_len, out_len) = (geometry.in_len(), geometry.out_len());
+    let weight = taps_last(weight, geometry);
     let dx_len = input_gradient.then_some(in_len);
     let (d_weight_t, d_bias, dx) = accumulate_over_batch(batch, dx_len, geometry.weight_len(), c_out, |s, dx, sums, [grad, cols]| {
         let out = s * out_len..(s + 1) * out_len;
         relu_gradient(&grad_y[out.clone()], Some(&y[out]), grad);
-        sums.add_bias(grad, p);
-        // dW += g cols^T: [C_out, P] x [P, K].
-        cols.resize(k * pitch, 0.0);
-        im2col(geometry, &x[s * in_len..(s + 1) * in_len], cols, pitch);
-        add_weight_gradient(&mut sums.weight, grad, cols, c_out, k, p, pitch);
+        // Each channel's total over the positions, summed in position order, then added.
+        let mut bias = vec![0f32; c_out];
+        for position in grad.chunks_exact(c_out) {
+            bias.iter_mut().zip(position).for_each(|(sum, &g)| *sum += g);
+        }
+        sums.bias.iter_mut().zip(bias).for_each(|(sum, b)| *sum += b);
+        // dW^T += cols^T g: [K, P] x [P, C_out], into the row-major [K, C_out].
+        cols.resize(p * k, 0.0);
+        im2col_hwc(geometry, &x[s * in_len..(s + 1) * in_len], cols);
+        let cols_t = Layout { rows: k, cols: p, row_stride: 1, col_stride: k };
+        gemm_into(&mut sums.weight, Layout::row_major(k, c_out), true, cols, cols_t, grad, Layout::row_major(p, c_out));
         if let Some(dx) = dx {
-            // dcols = W^T g: [K, C_out] x [C_out, P], then scattered back onto the input.
-            let dcols = Layout { rows: k, cols: p, row_stride: pitch, col_stride: 1 };
-            gemm_into(cols, dcols, false, weight, Layout::row_major(c_out, k).transposed(), grad, Layout::row_major(c_out, p));
-            col2im(geometry, cols, dx, pitch);
+            // dcols = g W: [P, C_out] x [C_out, K], then scattered back onto the input.
+            gemm_into(cols, Layout::row_major(p, k), false, grad, Layout::row_major(p, c_out), &weight, Layout::row_major(c_out, k));
+            col2im_hwc(geometry, cols, dx);
         }
     });
-    (transpose(&d_weight_t, k, c_out), d_bias, dx)
+    (taps_first(&d_weight_t, geometry), d_bias, dx)
+}
+
+/// PyTorch's `[C_out, C_in, k, k]` weight as `[C_out, k, k, C_in]`, the tap order of
+/// [`im2col_hwc`].
+fn taps_last(weight: &[f32], geometry: ConvGeometry) -> Vec<f32> {
+    let ConvGeometry { c_in, c_out, kernel, .. } = geometry;
+    let mut out = vec![0f32; weight.len()];
+    for o in 0..c_out {
+        for c in 0..c_in {
+            for t in 0..kernel * kernel {
+                out[(o * kernel * kernel + t) * c_in + c] = weight[(o * c_in + c) * kernel * kernel + t];
+            }
+        }
+    }
+    out
+}
+
+/// The transposed weight gradient `[k, k, C_in, C_out]` of [`backward_relu`] as PyTorch's
+/// `[C_out, C_in, k, k]`.
+fn taps_first(d_weight_t: &[f32], geometry: ConvGeometry) -> Vec<f32> {
+    let ConvGeometry { c_in, c_out, kernel, .. } = geometry;
+    let mut out = vec![0f32; d_weight_t.len()];
+    for t in 0..kernel * kernel {
+        for c in 0..c_in {
+            for o in 0..c_out {
+                out[(o * c_in + c) * kernel * kernel + t] = d_weight_t[(t * c_in + c) * c_out + o];
+            }
+        }
+    }
+    out
+}
+
+/// `[B, C, H, W]` samples as `[B, H, W, C]` (channels-last), or back with `to_channels_last`
+/// false.
+pub(crate) fn transpose_channels(x: &[f32], channels: usize, plane: usize, to_channels_last: bool) -> Vec<f32> {
+    let sample = channels * plane;
+    assert_eq!(x.len() % sample.max(1), 0, "not a whole number of samples");
+    let mut out = vec![0f32; x.len()];
+    out.par_chunks_mut(sample).zip(x.par_chunks(sample)).for_each(|(out, x)| {
+        for c in 0..channels {
+            for position in 0..plane {
+                if to_channels_last {
+                    out[position * channels + c] = x[c * plane + position];
+                } else {
+                    out[c * plane + position] = x[position * channels + c];
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The channels-last im2col: `cols[(y, x), (i, j, c)] = x[s*y + i, s*x + j, c]`, `[H'W', k·k·C_in]`
+/// row-major; for each position and kernel row the `k·C_in` taps are one contiguous run of the
+/// input.
+fn im2col_hwc(geometry: ConvGeometry, x: &[f32], cols: &mut [f32]) {
+    let ConvGeometry { c_in, in_w, kernel, stride, .. } = geometry;
+    let (out_h, out_w, run) = (geometry.out_h(), geometry.out_w(), kernel * c_in);
+    let mut rows = cols.chunks_exact_mut(geometry.taps());
+    for y in 0..out_h {
+        for x_out in 0..out_w {
+            let row = rows.next().expect("one im2col row per position");
+            for (i, dst) in row.chunks_exact_mut(run).enumerate() {
+                let start = ((stride * y + i) * in_w + stride * x_out) * c_in;
+                dst.copy_from_slice(&x[start..start + run]);
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col_hwc`]: `dx[s*y + i, s*x + j, c] += cols[(y, x), (i, j, c)]`, into a
+/// zeroed channels-last `dx`.
+fn col2im_hwc(geometry: ConvGeometry, cols: &[f32], dx: &mut [f32]) {
+    let ConvGeometry { c_in, in_w, kernel, stride, .. } = geometry;
+    let (out_h, out_w, run) = (geometry.out_h(), geometry.out_w(), kernel * c_in);
+    let mut rows = cols.chunks_exact(geometry.taps());
+    for y in 0..out_h {
+        for x_out in 0..out_w {
+            let row = rows.next().expect("one im2col row per position");
+            for (i, src) in row.chunks_exact(run).enumerate() {
+                let start = ((stride * y + i) * in_w + stride * x_out) * c_in;
+                dx[start..start + run].iter_mut().zip(src).for_each(|(d, &v)| *d += v);
+            }
+        }
+    }
 }
 
 /// `dW^T += (g cols^T)^T` for `g` `[rows, P]` and `cols` `[K, P]` (row pitch `pitch`), into the
@@ -213,6 +336,8 @@ pub(crate) fn transposed_backward(
         relu_gradient(&grad_y[sample.clone()], y.map(|y| &y[sample]), grad);
         sums.add_bias(grad, geometry.in_h * geometry.in_w);
         cols.resize(k * pitch, 0.0);
+        // The scratch holds its last user's values: the padding columns must be 0 again.
+        cols.chunks_exact_mut(pitch).for_each(|row| row[p..].fill(0.0));
         im2col(geometry, grad, cols, pitch);
         let x_s = &x[s * out_len..(s + 1) * out_len];
         // dW += x cols^T: [C_out, P] x [P, K]; dx = W cols: [C_out, K] x [K, P].
@@ -253,7 +378,8 @@ impl Sums {
 /// fixed chunks of [`CHUNK`] samples, sequentially within a chunk, then sums the chunks' weight and
 /// bias gradients in chunk order (so the result is the same on any number of threads). `dx_s` is
 /// the sample's slice of a zeroed input gradient of `dx_len` floats per sample, when asked for;
-/// `scratch` is two buffers the closure may size as it likes, reused across a chunk.
+/// `scratch` is two buffers the closure may size as it likes (and must overwrite: they hold
+/// whatever their last user left), reused across chunks on each thread.
 fn accumulate_over_batch<F>(
     batch: usize,
     dx_len: Option<usize>,
@@ -266,11 +392,12 @@ where
 {
     let chunk = |index: usize, mut dx: Option<&mut [f32]>| {
         let mut sums = Sums { weight: vec![0f32; weight_len], bias: vec![0f32; bias_len] };
-        let (mut first, mut second) = (Vec::new(), Vec::new());
-        for s in index * CHUNK..((index + 1) * CHUNK).min(batch) {
-            let dx_s = dx.as_deref_mut().zip(dx_len).map(|(dx, len)| &mut dx[(s - index * CHUNK) * len..][..len]);
-            per_sample(s, dx_s, &mut sums, [&mut first, &mut second]);
-        }
+        with_scratch(|[first, second]| {
+            for s in index * CHUNK..((index + 1) * CHUNK).min(batch) {
+                let dx_s = dx.as_deref_mut().zip(dx_len).map(|(dx, len)| &mut dx[(s - index * CHUNK) * len..][..len]);
+                per_sample(s, dx_s, &mut sums, [&mut *first, &mut *second]);
+            }
+        });
         sums
     };
     let mut dx = dx_len.map(|len| vec![0f32; batch * len]);
@@ -488,17 +615,24 @@ mod tests {
             let x = values(batch * geometry.in_len(), 1);
             let weight = values(geometry.weight_len(), 2);
             let bias = values(geometry.c_out, 3);
-            let y = forward_relu(geometry, &x, &weight, Some(&bias));
+            // The kernels run channels-last; the definition and the checks are channel-major.
+            let (in_plane, out_plane) = (geometry.in_h * geometry.in_w, geometry.out_h() * geometry.out_w());
+            let x_last = transpose_channels(&x, geometry.c_in, in_plane, true);
+            let y_last = forward_relu(geometry, &x_last, &weight, Some(&bias));
+            let y = transpose_channels(&y_last, geometry.c_out, out_plane, false);
             for (a, b) in y.iter().zip(naive(geometry, &x, &weight, &bias)) {
                 assert!((f64::from(*a) - b).abs() < 1e-4, "forward {a} vs definition {b}");
             }
             let w_out = values(y.len(), 4);
-            let (d_weight, d_bias, dx) = backward_relu(geometry, &x, &y, &w_out, &weight, true);
+            let w_out_last = transpose_channels(&w_out, geometry.c_out, out_plane, true);
+            let (d_weight, d_bias, dx) = backward_relu(geometry, &x_last, &y_last, &w_out_last, &weight, true);
+            let dx = transpose_channels(&dx.unwrap(), geometry.c_in, in_plane, false);
             check_gradient("dW", &d_weight, &weight, 7, |w| weighted(naive(geometry, &x, w, &bias), &w_out));
             check_gradient("db", &d_bias, &bias, 1, |b| weighted(naive(geometry, &x, &weight, b), &w_out));
-            check_gradient("dx", &dx.unwrap(), &x, 13, |x| weighted(naive(geometry, x, &weight, &bias), &w_out));
-            let (_, _, none) = backward_relu(geometry, &x, &y, &w_out, &weight, false);
+            check_gradient("dx", &dx, &x, 13, |x| weighted(naive(geometry, x, &weight, &bias), &w_out));
+            let (_, _, none) = backward_relu(geometry, &x_last, &y_last, &w_out_last, &weight, false);
             assert!(none.is_none());
+            assert_eq!(transpose_channels(&x_last, geometry.c_in, in_plane, false), x, "the transposes are inverses");
         }
     }
 

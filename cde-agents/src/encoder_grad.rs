@@ -46,7 +46,7 @@ pub struct EncoderTape {
 enum Activations {
     /// Burn tensors (every device but flex).
     Tensors(Vec<Tensor<4>>),
-    /// Plain `[B, C, H, W]` floats for `cpu_conv` (flex), with each conv's geometry.
+    /// Plain channels-last `[B, H, W, C]` floats for `cpu_conv` (flex), with each conv's geometry.
     Cpu { values: Vec<Vec<f32>>, geometries: Vec<ConvGeometry> },
 }
 
@@ -103,12 +103,16 @@ impl Encoder {
     }
 
     /// The flex forward: `[B, repr_dim]` on the flex device, and (when `keep`) every conv's input
-    /// plus the last output as plain floats.
+    /// plus the last output as plain channels-last floats.
     fn forward_cpu(&self, obs: Tensor<4>, geometries: &[ConvGeometry], keep: bool) -> (Tensor<2>, Vec<Vec<f32>>) {
         let batch = obs.dims()[0];
         let device = obs.device().without_autodiff();
         let mut x: Vec<f32> = floats(obs.inner().into_data());
         Encoder::normalise_in_place(&mut x);
+        // The convs run channels-last (`cpu_conv::forward_relu`); the features leave in PyTorch's
+        // channel-major order.
+        let first = geometries[0];
+        x = cpu_conv::transpose_channels(&x, first.c_in, first.in_h * first.in_w, true);
         let mut kept = Vec::with_capacity(if keep { geometries.len() + 1 } else { 0 });
         for (conv, &geometry) in self.convs.iter().zip(geometries) {
             let weight = floats(conv.weight.val().inner().into_data());
@@ -120,15 +124,19 @@ impl Encoder {
             x = y;
         }
         let repr_dim = x.len() / batch;
+        let last = geometries[geometries.len() - 1];
+        let features = cpu_conv::transpose_channels(&x, last.c_out, last.out_h() * last.out_w(), false);
         if keep {
-            kept.push(x.clone());
+            kept.push(x);
         }
-        (Tensor::from_data(TensorData::new(x, [batch, repr_dim]), &device), kept)
+        (Tensor::from_data(TensorData::new(features, [batch, repr_dim]), &device), kept)
     }
 
     fn backward_cpu(&self, activations: Vec<Vec<f32>>, geometries: &[ConvGeometry], grad_output: Tensor<2>) -> GradientsParams {
         let mut grads = GradientsParams::new();
-        let mut grad = floats(grad_output.inner().into_data());
+        let last = geometries[geometries.len() - 1];
+        let grad = floats(grad_output.inner().into_data());
+        let mut grad = cpu_conv::transpose_channels(&grad, last.c_out, last.out_h() * last.out_w(), true);
         for (index, conv) in self.convs.iter().enumerate().rev() {
             let geometry = geometries[index];
             let device = conv.weight.val().device().without_autodiff();
