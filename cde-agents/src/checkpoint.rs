@@ -189,6 +189,17 @@ pub(crate) fn read_weights(dir: &Path) -> Result<(AgentConfig, StateRecord)> {
     Ok((manifest.config, record))
 }
 
+/// A fingerprint of a checkpoint tensor file's numbers ([`WEIGHTS_FILE`], [`OPTIMIZER_FILE`]):
+/// the CRC32C of every tensor's name and data, in name order. The file's own bytes are none, as
+/// its header may list the tensors in another order from one save to the next.
+pub fn tensors_crc32c(bytes: &[u8]) -> Result<u32> {
+    let file = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| Error::checkpoint("", format!("is not a safetensors file: {e}")))?;
+    let mut tensors = file.tensors();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data())))
+}
+
 /// The manifest of checkpoint `dir`, with a valid config, and its path.
 fn read_valid_manifest(dir: &Path) -> Result<(Manifest, std::path::PathBuf)> {
     let manifest_path = dir.join(MANIFEST_FILE);

@@ -72,7 +72,7 @@ pub use burn;
 
 pub use adam::{Adam, AdamConfig};
 pub use agent::Agent;
-pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE};
+pub use checkpoint::{MANIFEST_FILE, OPTIMIZER_FILE, WEIGHTS_FILE, tensors_crc32c};
 pub use cde::{ConceptEmbeddings, MaskDecoder, bce_per_sample, cde_loss, gate_from_counts, gate_from_logits, mix};
 pub use config::{
     AgentConfig, BeforeFirstUpdate, CdeConfig, Components, ConceptHeadKind, ConceptInput, DrndConfig, DrndInput,

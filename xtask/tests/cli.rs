@@ -72,18 +72,9 @@ fn run_fingerprint(run_dir: &Path) -> String {
     let latest = std::fs::read_to_string(run_dir.join("checkpoints/latest")).unwrap();
     for file in [cde_agents::WEIGHTS_FILE, cde_agents::OPTIMIZER_FILE] {
         let bytes = std::fs::read(run_dir.join("checkpoints").join(latest.trim()).join("agent").join(file)).unwrap();
-        out.push_str(&format!("checkpoint {file} {:08x}\n", tensors_crc(&bytes)));
+        out.push_str(&format!("checkpoint {file} {:08x}\n", cde_agents::tensors_crc32c(&bytes).unwrap()));
     }
     out
-}
-
-/// The CRC32C of a safetensors file's tensors, names and values, in name order (its header may
-/// list them in any order).
-fn tensors_crc(bytes: &[u8]) -> u32 {
-    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
-    let mut tensors = file.tensors();
-    tensors.sort_by(|a, b| a.0.cmp(&b.0));
-    tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
 }
 
 /// The fixture's first line: the SIMD level of the CPU that wrote it ([`cde_agents::simd_level`]).

@@ -105,17 +105,8 @@ fn record_case(record: &mut Record, case: &str, config: &AgentConfig) {
     let dir = tempfile::tempdir().unwrap();
     agent.save(dir.path()).unwrap();
     for (file, quantity) in [(cde_agents::WEIGHTS_FILE, "weights_crc32c"), (cde_agents::OPTIMIZER_FILE, "optimizer_crc32c")] {
-        record.u32(case, &format!("checkpoint/{quantity}"), tensors_crc(&std::fs::read(dir.path().join(file)).unwrap()));
+        record.u32(case, &format!("checkpoint/{quantity}"), cde_agents::tensors_crc32c(&std::fs::read(dir.path().join(file)).unwrap()).unwrap());
     }
-}
-
-/// The CRC32C of a safetensors file's tensors, names and values, in name order: the file's own
-/// bytes are no fingerprint, as its header may list the tensors in any order.
-fn tensors_crc(bytes: &[u8]) -> u32 {
-    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
-    let mut tensors = file.tensors();
-    tensors.sort_by(|a, b| a.0.cmp(&b.0));
-    tensors.iter().fold(0, |crc, (name, view)| crc32c::crc32c_append(crc32c::crc32c_append(crc, name.as_bytes()), view.data()))
 }
 
 /// The fixture's line naming the CPU it was written on.
