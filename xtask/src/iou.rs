@@ -86,8 +86,24 @@ fn measure(renderer: Arc<Renderer>, id: &str, spec: &str, protocol: Protocol) ->
 pub fn calibrate(tasks: &[String], protocol: Protocol) -> Result<String> {
     let presets = tasks.iter().map(|id| VlmPreset::for_task(id)).collect::<cde_core::Result<Vec<_>>>()?;
     let renderer = crate::train::renderer(84)?;
-    let results: Vec<Result<(VlmCalibration, f64)>> =
-        presets.par_iter().map(|preset| fit_preset(renderer.clone(), preset, protocol)).collect();
+    // A fit is many passes over a task's rollouts (minutes each on 2 cores): the bar counts the
+    // tasks done, its message names the last one.
+    let bar = indicatif::ProgressBar::new(presets.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:20} {pos}/{len} tasks fitted  {msg}")
+            .expect("progress template is valid"),
+    );
+    bar.enable_steady_tick(std::time::Duration::from_secs(1));
+    let results: Vec<Result<(VlmCalibration, f64)>> = presets
+        .par_iter()
+        .map(|preset| {
+            let fit = fit_preset(renderer.clone(), preset, protocol);
+            bar.set_message(format!("{} done", preset.task));
+            bar.inc(1);
+            fit
+        })
+        .collect();
+    bar.finish_and_clear();
     let mut fits = Vec::new();
     for (result, preset) in results.into_iter().zip(&presets) {
         fits.push((preset, result?));
