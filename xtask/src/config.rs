@@ -337,18 +337,9 @@ mod tests {
         assert!(text.contains("finger_visual"), "the dump names the fingers:\n{text}");
         std::fs::write(&path, &text).unwrap();
         assert_eq!(TrainConfig::load(&path).unwrap(), kitchen, "a run that names its fingers keeps them");
-        let mut lines = text.lines().peekable();
-        let mut old = String::new();
-        while let Some(line) = lines.next() {
-            if line.starts_with("finger_visual") || line.starts_with("[env.finger_visual") {
-                while lines.peek().is_some_and(|next| !next.starts_with('[') && !next.trim().is_empty()) {
-                    lines.next();
-                }
-                continue;
-            }
-            old.push_str(line);
-            old.push('\n');
-        }
+        let mut table: toml::Table = toml::from_str(&text).unwrap();
+        table["env"].as_table_mut().unwrap().remove("finger_visual").expect("the dump has env.finger_visual");
+        let old = toml::to_string(&table).unwrap();
         assert!(!old.contains("finger_visual"), "{old}");
         std::fs::write(&path, old).unwrap();
         assert_eq!(TrainConfig::load(&path).unwrap().env.finger_visual, Some(FingerVisual::Pad));

@@ -188,15 +188,11 @@ fn colours_and_lights_keep_every_object_id_and_camera_jitter_keeps_the_concepts_
                     );
                 }
             }
-            let set = |ids: Vec<u16>| ids.into_iter().collect::<BTreeSet<u16>>();
-            let (ps, fs) = (set(ids(&plain)), set(ids(&full)));
-            let big: BTreeSet<u16> = ps
-                .iter()
-                .copied()
-                .filter(|&id| 100 * ids(&plain).iter().filter(|&&x| x == id).count() > ids(&plain).len())
-                .collect();
-            let count = |ids: &[u16], id: u16| ids.iter().filter(|&&x| x == id).count();
             let (pi, fi) = (ids(&plain), ids(&full));
+            let set = |ids: &[u16]| ids.iter().copied().collect::<BTreeSet<u16>>();
+            let (ps, fs) = (set(&pi), set(&fi));
+            let count = |ids: &[u16], id: u16| ids.iter().filter(|&&x| x == id).count();
+            let big: BTreeSet<u16> = ps.iter().copied().filter(|&id| 100 * count(&pi, id) > pi.len()).collect();
             let lost: Vec<(u16, usize, usize)> =
                 big.difference(&fs).map(|&id| (id, count(&pi, id), count(&fi, id))).collect();
             assert!(
